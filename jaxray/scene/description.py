@@ -1,0 +1,169 @@
+"""Host-side scene description: plain Python + numpy, produced by every loader.
+
+Loaders (YAML, Mitsuba XML, built-in scenes) produce a :class:`Scene`; ``render`` turns it into
+device arrays (:mod:`jaxray.scene.arrays`) once, outside ``jit``. Geometry is stored in world space:
+the loader applies each shape's ``to_world`` transform.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._errors import SceneError
+
+#: Material types the renderer knows. The loaders reject any other name.
+MATERIAL_TYPES = ("diffuse",)
+CAMERA_TYPES = ("perspective", "orthographic")
+FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
+INTEGRATOR_TYPES = ("path",)
+
+
+@dataclass(frozen=True)
+class Material:
+    type: str = "diffuse"
+    reflectance: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    #: A one-sided BSDF (Mitsuba's default) is black seen from the back of a surface.
+    two_sided: bool = False
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A triangle mesh in world space with one material and an optional diffuse area emitter."""
+
+    name: str
+    vertices: np.ndarray  # (V, 3) float32, world space
+    faces: np.ndarray  # (F, 3) int32
+    material: str  # key into Scene.materials
+    #: Radiance of a diffuse area emitter on the front side of every face, or None.
+    emission: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class PointLight:
+    position: tuple[float, float, float]
+    intensity: tuple[float, float, float]  # W/sr per channel
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole perspective or orthographic camera.
+
+    ``to_world`` maps camera space to world space; camera space looks along +z with +y up and +x to the
+    image's left (Mitsuba's convention, so imported Mitsuba sensors need no conversion).
+    Perspective: ``fov`` in degrees along ``fov_axis``. Orthographic: ``scale`` is the half-height of
+    the view in world units (the half-width follows from the aspect ratio).
+    """
+
+    type: str = "perspective"
+    to_world: np.ndarray = field(default_factory=lambda: np.eye(4, dtype=np.float64))
+    fov: float = 40.0
+    fov_axis: str = "x"
+    width: int = 256
+    height: int = 256
+    near_clip: float = 1e-2
+    far_clip: float = 1e4
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class IntegratorSettings:
+    type: str = "path"
+    #: Longest path in segments, Mitsuba's meaning: 1 = emitters seen directly, 2 = direct light.
+    max_depth: int = 6
+    #: Depth at which Russian roulette starts (Mitsuba's ``rr_depth``).
+    rr_depth: int = 5
+    #: Samples per pixel taken by one pass of the progressive loop.
+    spp_per_pass: int = 4
+
+
+@dataclass(frozen=True)
+class Scene:
+    shapes: tuple[Shape, ...]
+    materials: dict[str, Material]
+    camera: Camera
+    point_lights: tuple[PointLight, ...] = ()
+    integrator: IntegratorSettings = IntegratorSettings()
+    accel: str = "bvh"
+    #: Default sample count from the scene file (the CLI and ``render`` may override it).
+    spp: int = 64
+    #: Where the scene came from (file path or built-in name), used in error messages.
+    source: str = "<memory>"
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------------ derived, host side
+    def triangles(self) -> tuple[np.ndarray, np.ndarray]:
+        """All shapes merged: (vertices (V, 3) float32, faces (F, 3) int32)."""
+        verts, faces, offset = [], [], 0
+        for s in self.shapes:
+            verts.append(np.asarray(s.vertices, np.float32))
+            faces.append(np.asarray(s.faces, np.int64) + offset)
+            offset += len(s.vertices)
+        if not verts:
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+        return np.concatenate(verts), np.concatenate(faces).astype(np.int32)
+
+    @property
+    def num_triangles(self) -> int:
+        return int(sum(len(s.faces) for s in self.shapes))
+
+    @property
+    def features(self) -> "SceneFeatures":
+        return SceneFeatures(
+            material_types=tuple(sorted({self.materials[s.material].type for s in self.shapes})),
+            has_area_lights=any(s.emission is not None for s in self.shapes),
+            has_point_lights=len(self.point_lights) > 0,
+            has_specular=False,
+        )
+
+    def validate(self) -> "Scene":
+        """Check cross references and values; raise :class:`SceneError` naming the field."""
+        where = self.source
+        if not self.shapes:
+            raise SceneError(f"{where}: scene has no shapes; expected at least one triangle mesh")
+        for s in self.shapes:
+            if s.material not in self.materials:
+                raise SceneError(
+                    f"{where}: shape {s.name!r} refers to material {s.material!r}, "
+                    f"which is not defined (defined: {sorted(self.materials)})"
+                )
+        for name, m in self.materials.items():
+            if m.type not in MATERIAL_TYPES:
+                raise SceneError(
+                    f"{where}: material {name!r} has type {m.type!r}; expected one of {MATERIAL_TYPES}"
+                )
+        if not (any(s.emission is not None for s in self.shapes) or self.point_lights):
+            raise SceneError(f"{where}: scene has no light; expected an area emitter or a point light")
+        c = self.camera
+        if c.type not in CAMERA_TYPES:
+            raise SceneError(f"{where}: camera.type is {c.type!r}; expected one of {CAMERA_TYPES}")
+        if c.width <= 0 or c.height <= 0:
+            raise SceneError(f"{where}: camera resolution {c.width}x{c.height}; expected positive")
+        if c.type == "perspective" and not (0.0 < c.fov < 180.0):
+            raise SceneError(f"{where}: camera.fov is {c.fov}; expected 0 < fov < 180 degrees")
+        if c.fov_axis not in FOV_AXES:
+            raise SceneError(f"{where}: camera.fov_axis is {c.fov_axis!r}; expected one of {FOV_AXES}")
+        it = self.integrator
+        if it.type not in INTEGRATOR_TYPES:
+            raise SceneError(
+                f"{where}: integrator.type is {it.type!r}; expected one of {INTEGRATOR_TYPES}"
+            )
+        if it.max_depth < 1:
+            raise SceneError(f"{where}: integrator.max_depth is {it.max_depth}; expected >= 1")
+        if self.spp <= 0:
+            raise SceneError(f"{where}: spp is {self.spp}; expected a positive integer")
+        return self
+
+
+@dataclass(frozen=True)
+class SceneFeatures:
+    """What a scene needs; integrators compile only these branches."""
+
+    material_types: tuple[str, ...]
+    has_area_lights: bool
+    has_point_lights: bool
+    has_specular: bool
