@@ -1,0 +1,201 @@
+"""Unidirectional path tracer with next-event estimation and multiple importance sampling.
+
+Semantics follow Mitsuba 3's ``path`` integrator so images agree in expectation: ``max_depth``
+counts path segments (1 = emitters seen directly, 2 = direct illumination), Russian roulette starts
+at ``rr_depth`` with continuation probability ``min(max(beta), 0.95)``, BSDF and emitter sampling are
+combined with the power heuristic, one-sided area emitters radiate on the front of their faces.
+
+The integrator is a wavefront loop: all paths of a batch advance one bounce per iteration, and each
+bounce makes one batched closest-hit query and one batched shadow query. Paths that ended are passed
+to traversal as inactive, so they cost no traversal work.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+from ..accel import intersect, occluded
+from ..camera.generate import generate_ray
+from ..geometry.frame import (
+    SHADOW_EPSILON,
+    coordinate_system,
+    normalize,
+    offset_origin,
+    to_local,
+    to_world,
+)
+from ..geometry.sampling import square_to_triangle
+from ..materials.diffuse import Diffuse
+from ..scene.arrays import SceneArrays
+
+#: Uniform numbers one bounce consumes: light pick, 2 light position, 2 BSDF direction, roulette.
+_DIMS_PER_BOUNCE = 6
+
+
+class PathIntegrator(eqx.Module):
+    max_depth: int = eqx.field(static=True, default=6)
+    rr_depth: int = eqx.field(static=True, default=5)
+
+    def __check_init__(self):
+        if self.max_depth < 1:
+            raise ValueError(f"max_depth is {self.max_depth}; expected >= 1")
+
+    def radiance(
+        self, scene: SceneArrays, key: PRNGKeyArray, sample_index: Int[Array, " N"], spp: int
+    ) -> tuple[Float[Array, "N 3"], Bool[Array, " N"]]:
+        """Radiance of camera samples ``sample_index``; sample ``i`` belongs to pixel ``i // spp``.
+
+        Random numbers are drawn per sample index from ``key``, so the result does not depend on how
+        the batch is split over devices. Returns (radiance (N, 3), mask of non-finite samples,
+        which are replaced by zero).
+        """
+        return _trace(self, scene, key, sample_index, spp)
+
+
+def _uniforms(key, sample_index, stream, dims):
+    def one(i):
+        return jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, i), stream), (dims,))
+
+    return jax.vmap(one)(sample_index)
+
+
+def _camera_rays(scene: SceneArrays, key, sample_index, spp):
+    cam = scene.camera
+    pixel = sample_index // spp
+    px = (pixel % cam.width).astype(jnp.float32)
+    py = (pixel // cam.width).astype(jnp.float32)
+    u = _uniforms(key, sample_index, 0, 2)
+    film = jnp.stack([px, py], axis=-1) + u
+    return jax.vmap(lambda f: generate_ray(cam, f))(film)
+
+
+def _mis(a, b):
+    a2, b2 = a * a, b * b
+    return jnp.where(a2 + b2 > 0, a2 / (a2 + b2), 0.0)
+
+
+def _sample_light(scene: SceneArrays, p, u):
+    """Pick a light by power and a point on it. Returns (direction to it (unnormalised, from p),
+    radiance/intensity term already divided by the pick probability and the solid-angle density,
+    solid-angle pdf for MIS (0 for delta lights), valid)."""
+    n_area = scene.num_area_lights
+    idx = jnp.searchsorted(scene.light_cdf, u[0], side="right")
+    idx = jnp.minimum(idx, scene.light_cdf.shape[0] - 1)
+    prev = jnp.where(idx > 0, scene.light_cdf[jnp.maximum(idx - 1, 0)], 0.0)
+    pick = scene.light_cdf[idx] - prev
+    outs = []
+    if n_area > 0:
+        tri = scene.light_tri[jnp.minimum(idx, n_area - 1)]
+        v = scene.tri_p[tri]
+        b1, b2 = square_to_triangle(u[1:3])
+        y = v[0] + b1 * (v[1] - v[0]) + b2 * (v[2] - v[0])
+        wi = y - p
+        dist2 = jnp.sum(wi * wi)
+        wi_n = wi * lax.rsqrt(jnp.maximum(dist2, 1e-30))
+        cos_l = -jnp.dot(scene.tri_n[tri], wi_n)
+        pdf = pick * dist2 / jnp.maximum(cos_l * scene.tri_area[tri], 1e-30)
+        ok = (cos_l > 0) & (pick > 0) & (dist2 > 0)
+        le = scene.tri_emission[tri]
+        outs.append((wi, jnp.where(ok, le / jnp.maximum(pdf, 1e-30), 0.0)[None], pdf, ok, y))
+    if scene.num_point_lights > 0:
+        j = jnp.clip(idx - n_area, 0, scene.num_point_lights - 1)
+        y = scene.point_position[j]
+        wi = y - p
+        dist2 = jnp.sum(wi * wi)
+        ok = (dist2 > 0) & (pick > 0)
+        li = scene.point_intensity[j] / jnp.maximum(dist2 * pick, 1e-30)
+        outs.append((wi, jnp.where(ok, li, 0.0)[None], jnp.zeros_like(pick), ok, y))
+    if len(outs) == 1:
+        wi, li, pdf, ok, y = outs[0]
+        return wi, li[0], pdf, ok, y
+    is_area = idx < n_area
+    pick_ = lambda a, b: jnp.where(is_area, a, b)  # noqa: E731
+    (wa, la, pa, oa, ya), (wp, lp, pp, op, yp) = outs
+    return pick_(wa, wp), pick_(la, lp)[0], pick_(pa, pp), pick_(oa, op), pick_(ya, yp)
+
+
+def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, spp):
+    n = sample_index.shape[0]
+    o, d, tmax = _camera_rays(scene, key, sample_index, spp)
+    dtype = o.dtype
+    max_depth, rr_depth = integrator.max_depth, integrator.rr_depth
+
+    def bounce(k, state):
+        o, d, tmax, beta, radiance, active, prev_pdf, prev_delta = state
+        hits = intersect(scene.accel, o, d, tmax, active=active)
+        hit = active & (hits.prim >= 0)
+        prim = jnp.maximum(hits.prim, 0)
+        v = scene.tri_p[prim]
+        ng = scene.tri_n[prim]
+        uv = hits.uv
+        p = v[:, 0] + uv[:, :1] * (v[:, 1] - v[:, 0]) + uv[:, 1:] * (v[:, 2] - v[:, 0])
+        wo = -d
+        cos_o = jnp.sum(ng * wo, axis=-1)
+
+        # Emission reached by BSDF sampling, MIS-weighted against next-event estimation.
+        t = jnp.where(hit, hits.t, 0.0)
+        le = jnp.where((cos_o > 0)[:, None], scene.tri_emission[prim], 0.0)
+        pdf_em = scene.tri_light_pmf[prim] * t * t / jnp.maximum(
+            jnp.abs(cos_o) * scene.tri_area[prim], 1e-30
+        )
+        w_em = jnp.where((k == 0) | prev_delta, 1.0, _mis(prev_pdf, pdf_em))
+        radiance = radiance + jnp.where(hit[:, None], beta * le * w_em[:, None], 0.0)
+        cont = hit & (k + 1 < max_depth)
+
+        mat = scene.tri_material[prim]
+        u = _uniforms(key, sample_index, k + 1, _DIMS_PER_BOUNCE)
+
+        def shade(p, ng, wo, mat, u):
+            s, tt = coordinate_system(ng)
+            bsdf = Diffuse(scene.mat_reflectance[mat], scene.mat_two_sided[mat])
+            wo_l = to_local(wo, s, tt, ng)
+            # Next-event estimation.
+            wl, li, pdf_l, ok_l, y = _sample_light(scene, p, u[0:3])
+            dl = normalize(wl)
+            dl_l = to_local(dl, s, tt, ng)
+            f = bsdf.eval(wo_l, dl_l)
+            pdf_b = bsdf.pdf(wo_l, dl_l)
+            w_l = jnp.where(pdf_l > 0, _mis(pdf_l, pdf_b), 1.0)
+            contrib = f * li * w_l
+            so = offset_origin(p, ng, dl)
+            ok_l = ok_l & jnp.any(contrib > 0)
+            # BSDF sampling.
+            bs = bsdf.sample(wo_l, u[3:5])
+            wi = to_world(bs.wi, s, tt, ng)
+            no = offset_origin(p, ng, wi)
+            return contrib, so, y - so, ok_l, bs, wi, no
+
+        contrib, so, sd, ok_l, bs, wi, no = jax.vmap(shade)(p, ng, wo, mat, u)
+        nee = cont & ok_l
+        blocked = occluded(
+            scene.accel, so, sd, jnp.full((n,), 1.0 - SHADOW_EPSILON, dtype), active=nee
+        )
+        radiance = radiance + jnp.where((nee & ~blocked)[:, None], beta * contrib, 0.0)
+
+        beta = beta * bs.weight
+        depth = k + 1
+        q = jnp.minimum(jnp.max(beta, axis=-1), 0.95)
+        roulette = depth >= rr_depth
+        beta = jnp.where(roulette, beta / jnp.where(q > 0, q, 1.0)[:, None], beta)
+        survive = ~roulette | (u[:, 5] < q)
+        active = cont & (bs.pdf > 0) & survive & jnp.any(beta > 0, axis=-1)
+        tmax = jnp.full((n,), jnp.inf, dtype)
+        return no, wi, tmax, beta, radiance, active, bs.pdf, bs.delta
+
+    state = (
+        o,
+        d,
+        tmax,
+        jnp.ones((n, 3), dtype),
+        jnp.zeros((n, 3), dtype),
+        jnp.ones((n,), bool),
+        jnp.zeros((n,), dtype),
+        jnp.zeros((n,), bool),
+    )
+    radiance = lax.fori_loop(0, max_depth, bounce, state)[4]
+    finite = jnp.all(jnp.isfinite(radiance), axis=-1)
+    return jnp.where(finite[:, None], radiance, 0.0), ~finite

@@ -1,0 +1,149 @@
+"""Device-side scene: the :class:`~jaxray.scene.description.Scene` turned into flat arrays once, on
+the host, outside ``jit``. Everything an integrator reads is a leaf of :class:`SceneArrays`; shapes
+and counts that set trip counts or branches are static fields."""
+
+from __future__ import annotations
+
+import time
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ..accel import AbstractAccel, build_accel
+from .description import Camera, Scene
+
+
+def _luminance(rgb: np.ndarray) -> np.ndarray:
+    return rgb @ np.array([0.2126, 0.7152, 0.0722])
+
+
+class CameraArrays(eqx.Module):
+    to_world: Float[Array, "4 4"]
+    #: Tangents of the half field of view along camera x and y (perspective), or the half-extents
+    #: of the view in world units (orthographic).
+    half_extent: Float[Array, "2"]
+    near_clip: Float[Array, ""]
+    far_clip: Float[Array, ""]
+    orthographic: bool = eqx.field(static=True)
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+
+def camera_arrays(cam: Camera, dtype=jnp.float32) -> CameraArrays:
+    w, h = cam.width, cam.height
+    if cam.type == "orthographic":
+        half = (cam.scale * w / h, cam.scale)
+    else:
+        t = np.tan(np.radians(cam.fov) / 2.0)
+        axis = cam.fov_axis
+        if axis == "smaller":
+            axis = "x" if w <= h else "y"
+        elif axis == "larger":
+            axis = "y" if w <= h else "x"
+        if axis == "x":
+            half = (t, t * h / w)
+        elif axis == "y":
+            half = (t * w / h, t)
+        else:  # diagonal
+            d = np.hypot(w, h)
+            half = (t * w / d, t * h / d)
+    return CameraArrays(
+        to_world=jnp.asarray(cam.to_world, dtype),
+        half_extent=jnp.asarray(half, dtype),
+        near_clip=jnp.asarray(cam.near_clip, dtype),
+        far_clip=jnp.asarray(cam.far_clip, dtype),
+        orthographic=cam.type == "orthographic",
+        width=w,
+        height=h,
+    )
+
+
+class SceneArrays(eqx.Module):
+    accel: AbstractAccel
+    #: Triangle vertices in original face order (F, 3 vertices, xyz).
+    tri_p: Float[Array, "F 3 3"]
+    #: Unit geometric normal by the winding (v1-v0) x (v2-v0); zero for degenerate faces.
+    tri_n: Float[Array, "F 3"]
+    tri_area: Float[Array, " F"]
+    tri_material: Int[Array, " F"]
+    #: Radiance of the diffuse area emitter on each face's front side (zero if none).
+    tri_emission: Float[Array, "F 3"]
+    #: Probability that next-event estimation picks this face (zero for non-emitters).
+    tri_light_pmf: Float[Array, " F"]
+    mat_reflectance: Float[Array, "M 3"]
+    mat_two_sided: Bool[Array, " M"]
+    #: Next-event estimation picks one light from this table: area-light faces first, then points.
+    light_tri: Int[Array, " La"]
+    light_cdf: Float[Array, " L"]
+    point_position: Float[Array, "Lp 3"]
+    point_intensity: Float[Array, "Lp 3"]
+    camera: CameraArrays
+    num_area_lights: int = eqx.field(static=True)
+    num_point_lights: int = eqx.field(static=True)
+
+
+def scene_arrays(
+    scene: Scene, *, accel: AbstractAccel | None = None, dtype=jnp.float32
+) -> tuple[SceneArrays, dict]:
+    """Flatten ``scene`` to device arrays; returns (arrays, host stats including accel build time)."""
+    vertices, faces = scene.triangles()
+    t0 = time.perf_counter()
+    if accel is None:
+        accel = build_accel(vertices, faces, kind=scene.accel)
+    build_s = time.perf_counter() - t0
+
+    names = list(scene.materials)
+    mat_index = {n: i for i, n in enumerate(names)}
+    tri_material = np.concatenate(
+        [np.full(len(s.faces), mat_index[s.material], np.int32) for s in scene.shapes]
+    )
+    tri_emission = np.concatenate(
+        [
+            np.broadcast_to(np.asarray(s.emission or (0.0, 0.0, 0.0), np.float64), (len(s.faces), 3))
+            for s in scene.shapes
+        ]
+    )
+    p = vertices.astype(np.float64)[faces]  # (F, 3, 3)
+    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    norm = np.linalg.norm(cross, axis=1)
+    area = 0.5 * norm
+    tri_n = cross / np.where(norm > 0, norm, 1.0)[:, None]
+
+    # Lights are picked in proportion to their power (pi * A * L for a one-sided diffuse emitter,
+    # 4 pi I for a point light), by luminance.
+    emissive = np.nonzero((tri_emission.max(axis=1) > 0) & (area > 0))[0]
+    area_power = np.pi * area[emissive] * _luminance(tri_emission[emissive])
+    pos = np.array([pl.position for pl in scene.point_lights], np.float64).reshape(-1, 3)
+    inten = np.array([pl.intensity for pl in scene.point_lights], np.float64).reshape(-1, 3)
+    point_power = 4.0 * np.pi * _luminance(inten)
+    power = np.concatenate([area_power, point_power])
+    if power.size == 0 or power.sum() <= 0:
+        raise ValueError(f"{scene.source}: the scene's lights emit no power")
+    pmf = power / power.sum()
+    tri_light_pmf = np.zeros(len(faces))
+    tri_light_pmf[emissive] = pmf[: len(emissive)]
+    cdf = np.cumsum(pmf)
+    cdf[-1] = 1.0
+
+    arrays = SceneArrays(
+        accel=accel,
+        tri_p=jnp.asarray(p, dtype),
+        tri_n=jnp.asarray(tri_n, dtype),
+        tri_area=jnp.asarray(area, dtype),
+        tri_material=jnp.asarray(tri_material),
+        tri_emission=jnp.asarray(tri_emission, dtype),
+        tri_light_pmf=jnp.asarray(tri_light_pmf, dtype),
+        mat_reflectance=jnp.asarray([scene.materials[n].reflectance for n in names], dtype),
+        mat_two_sided=jnp.asarray([scene.materials[n].two_sided for n in names]),
+        light_tri=jnp.asarray(emissive.astype(np.int32)),
+        light_cdf=jnp.asarray(cdf, dtype),
+        point_position=jnp.asarray(pos, dtype),
+        point_intensity=jnp.asarray(inten, dtype),
+        camera=camera_arrays(scene.camera, dtype),
+        num_area_lights=int(len(emissive)),
+        num_point_lights=int(len(pos)),
+    )
+    stats = {"accel_build_s": build_s, "num_triangles": int(len(faces))}
+    return arrays, stats
