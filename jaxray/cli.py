@@ -1,0 +1,120 @@
+"""Command line: ``jaxray render SCENE --out DIR``.
+
+Input errors (missing files, malformed scenes, bad values) print one message naming the file and
+field and exit with code 2, writing nothing."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import sys
+from pathlib import Path
+
+from ._errors import JaxrayError
+
+EXIT_BAD_INPUT = 2
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxray", description="JAX physically based renderer")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a scene to DIR/image.exr, image.png, render.json")
+    r.add_argument("scene", help="scene file (.yaml/.yml, Mitsuba .xml) or built-in name (cornell-box)")
+    r.add_argument("--out", required=True, type=Path, help="output directory")
+    r.add_argument("--spp", type=_positive_int, help="samples per pixel (default: the scene's)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--width", type=_positive_int)
+    r.add_argument("--height", type=_positive_int)
+    r.add_argument("--integrator", help="integrator name (default: the scene's)")
+    r.add_argument("--max-depth", type=_positive_int, help="longest path, in segments")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    r.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _versions() -> dict:
+    import jax
+    import jaxlib
+
+    from . import __version__
+
+    return {
+        "jaxray": __version__,
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "python": platform.python_version(),
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
+def cmd_render(args) -> int:
+    from .io import write_image, write_json
+    from .render import render
+    from .scene import load_scene
+
+    out: Path = args.out
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise JaxrayError(f"{out}: output directory exists and is not empty; pass --overwrite")
+    scene = load_scene(args.scene)
+    cam = scene.camera
+    if args.width or args.height:
+        cam = dataclasses.replace(cam, width=args.width or cam.width, height=args.height or cam.height)
+    integ = scene.integrator
+    if args.integrator:
+        integ = dataclasses.replace(integ, type=args.integrator)
+    if args.max_depth:
+        integ = dataclasses.replace(integ, max_depth=args.max_depth)
+    scene = scene.replace(camera=cam, integrator=integ, spp=args.spp or scene.spp).validate()
+    result = render(scene, spp=scene.spp, seed=args.seed, progress=not args.no_progress)
+    write_image(out / "image.exr", result.image)
+    write_image(out / "image.png", result.image)
+    write_json(
+        out / "render.json",
+        {
+            "scene": args.scene,
+            "seed": args.seed,
+            "config": {
+                "spp": scene.spp,
+                "width": cam.width,
+                "height": cam.height,
+                "integrator": dataclasses.asdict(integ),
+                "accel": scene.accel,
+            },
+            "stats": result.stats,
+            "versions": _versions(),
+        },
+    )
+    s = result.stats
+    print(
+        f"wrote {out}/image.exr, image.png, render.json: {s['spp']} spp, "
+        f"{s['time_s']:.2f} s render + {s['compile_s']:.2f} s compile, "
+        f"{s['samples_per_s'] / 1e6:.3f} Msamples/s on {s['devices']} device(s)"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "render":
+            return cmd_render(args)
+    except JaxrayError as e:
+        print(f"jaxray: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
