@@ -1,0 +1,66 @@
+"""End-to-end properties of the path tracer: analytic furnaces, determinism, device independence."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import jaxray
+from jaxray.metrics import mse
+
+from .helpers import sphere_cavity
+
+
+@pytest.mark.parametrize("albedo, max_depth", [(0.5, 6), (0.8, 3), (0.0, 4)])
+def test_emissive_furnace(albedo, max_depth):
+    """Uniformly emitting diffuse cavity (rr_depth beyond max_depth: no roulette noise)."""
+    scene = sphere_cavity(albedo=albedo, max_depth=max_depth, rr_depth=100)
+    result = jaxray.render(scene, spp=16, progress=False)
+    expected = sum(albedo**k for k in range(max_depth))
+    img = result.image
+    assert np.isfinite(img).all()
+    # Polygonal cavity, still a closed furnace: the answer is exact, noise is the only error.
+    assert abs(img.mean() - expected) < 0.01 * expected
+    assert np.abs(img - expected).max() < 0.15 * expected
+    assert result.stats["nonfinite_samples"] == 0
+
+
+def test_emissive_furnace_with_russian_roulette_is_unbiased():
+    scene = sphere_cavity(albedo=0.7, max_depth=12, rr_depth=2)
+    img = jaxray.render(scene, spp=64, progress=False).image
+    expected = sum(0.7**k for k in range(12))
+    assert abs(img.mean() - expected) < 0.02 * expected
+
+
+def test_point_light_in_sphere():
+    """Point light at the centre of a non-emitting diffuse sphere: the direct term is
+    rho I / (pi R^2) on a true sphere; interreflection multiplies it by sum rho^k (uniform
+    irradiance property of the sphere). The icosphere is within 1% of the sphere at this level."""
+    rho, intensity, depth = 0.5, 2.0, 5
+    scene = sphere_cavity(albedo=rho, emission=None, point_intensity=intensity, max_depth=depth,
+                          rr_depth=100, subdivisions=4)
+    img = jaxray.render(scene, spp=32, progress=False).image
+    expected = rho * intensity / np.pi * sum(rho**k for k in range(depth - 1))
+    assert abs(img.mean() - expected) < 0.03 * expected
+
+
+def test_same_seed_same_image_other_seed_other_image():
+    scene = sphere_cavity(albedo=0.6)
+    a = jaxray.render(scene, spp=8, seed=1, progress=False).image
+    b = jaxray.render(scene, spp=8, seed=1, progress=False).image
+    c = jaxray.render(scene, spp=8, seed=2, progress=False).image
+    np.testing.assert_array_equal(a, b)
+    assert mse(a, c) > 0
+
+
+def test_image_independent_of_device_count():
+    import jax
+
+    if len(jax.devices()) < 2:
+        pytest.skip("needs 2 host devices (jaxray sets them up unless JAXRAY_HOST_DEVICES=1)")
+    scene = jaxray.load_scene("cornell-box").replace(spp=4)
+    scene = scene.replace(camera=dataclasses.replace(scene.camera, width=24, height=20))
+    one = jaxray.render(scene, spp=4, num_devices=1, progress=False)
+    two = jaxray.render(scene, spp=4, num_devices=2, progress=False)
+    assert one.stats["devices"] == 1 and two.stats["devices"] == 2
+    np.testing.assert_allclose(one.image, two.image, rtol=1e-6, atol=1e-7)
