@@ -1,0 +1,97 @@
+"""Brute-force oracle: every ray against every triangle, in chunks of triangles so memory stays
+bounded. Same semantics as :func:`jaxray.accel.intersect` / :func:`~jaxray.accel.occluded`
+(closest hit, ties broken by the smaller original face index; zero-area faces never hit).
+Used by tests and benchmarks; not fast."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from ..geometry.triangle import ray_frame, triangle_distance
+from .base import Hits
+from .bvh import _float_dtype, valid_faces
+
+
+def _inputs(vertices, faces, o, d, tmax):
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    dt = _float_dtype(vertices)
+    keep = np.nonzero(valid_faces(vertices, faces))[0]
+    tri = vertices.astype(dt)[faces[keep]]
+    o = jnp.asarray(o, dt)
+    d = jnp.asarray(d, dt)
+    R = o.shape[0]
+    tm = jnp.full((R,), jnp.inf, dt) if tmax is None else jnp.broadcast_to(jnp.asarray(tmax, dt), (R,))
+    return jnp.asarray(tri), jnp.asarray(keep.astype(np.int32)), o, d, tm
+
+
+def _chunks(tri, ids, chunk):
+    n = tri.shape[0]
+    nc = max(1, -(-n // chunk))
+    pad = nc * chunk - n
+    tri = jnp.concatenate([tri, jnp.zeros((pad, 3, 3), tri.dtype)])  # zero triangles never hit
+    ids = jnp.concatenate([ids, jnp.full((pad,), np.iinfo(np.int32).max, jnp.int32)])
+    return tri.reshape(nc, chunk, 3, 3), ids.reshape(nc, chunk)
+
+
+@jax.jit
+def _closest(tri_c, ids_c, o, d, tm):
+    frames = jax.vmap(ray_frame)(o, d)
+    test = jax.vmap(jax.vmap(triangle_distance, (None, 0)), (0, None))  # (R, chunk)
+
+    def body(carry, xs):
+        bt, bp, bu, bv = carry
+        tri, ids = xs
+        ok, t, u, v = test(frames, tri)
+        t = jnp.where(ok & (t < tm[:, None]), t, jnp.inf)
+        j = jnp.argmin(t, axis=1)  # first minimum = smallest id within the chunk (ids ascend)
+        tj = jnp.take_along_axis(t, j[:, None], 1)[:, 0]
+        better = tj < bt  # strict: earlier chunks (smaller ids) win ties
+        pick = lambda a: jnp.take_along_axis(a, j[:, None], 1)[:, 0]
+        return (
+            jnp.where(better, tj, bt),
+            jnp.where(better, ids[j], bp),
+            jnp.where(better, pick(u), bu),
+            jnp.where(better, pick(v), bv),
+        ), None
+
+    R = o.shape[0]
+    init = (jnp.full((R,), jnp.inf, o.dtype), jnp.full((R,), -1, jnp.int32),
+            jnp.zeros((R,), o.dtype), jnp.zeros((R,), o.dtype))
+    (bt, bp, bu, bv), _ = lax.scan(body, init, (tri_c, ids_c))
+    hit = jnp.isfinite(bt)
+    return Hits(bt, jnp.where(hit, bp, -1), jnp.where(hit[:, None], jnp.stack([bu, bv], -1), 0))
+
+
+@jax.jit
+def _any(tri_c, o, d, tm):
+    frames = jax.vmap(ray_frame)(o, d)
+    test = jax.vmap(jax.vmap(triangle_distance, (None, 0)), (0, None))
+
+    def body(acc, tri):
+        ok, t, _, _ = test(frames, tri)
+        return acc | jnp.any(ok & (t < tm[:, None]), axis=1), None
+
+    acc, _ = lax.scan(body, jnp.zeros(o.shape[0], bool), tri_c)
+    return acc
+
+
+def _chunk_size(R, chunk):
+    if chunk is None:
+        chunk = max(8, min(4096, (1 << 24) // max(R, 1)))
+    return int(chunk)
+
+
+def intersect_brute(vertices, faces, o, d, tmax=None, *, chunk=None) -> Hits:
+    """Closest hit of rays ``(R, 3)`` against all faces (host arrays in; runs a jitted scan)."""
+    tri, ids, o, d, tm = _inputs(vertices, faces, o, d, tmax)
+    tri_c, ids_c = _chunks(tri, ids, _chunk_size(o.shape[0], chunk))
+    return _closest(tri_c, ids_c, o, d, tm)
+
+
+def occluded_brute(vertices, faces, o, d, tmax, *, chunk=None):
+    """Any hit with ``0 < t < tmax`` against all faces."""
+    tri, ids, o, d, tm = _inputs(vertices, faces, o, d, tmax)
+    tri_c, _ = _chunks(tri, ids, _chunk_size(o.shape[0], chunk))
+    return _any(tri_c, o, d, tm)

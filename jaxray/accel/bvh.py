@@ -1,0 +1,283 @@
+"""Binary BVH: binned-SAH build on the host (vectorised numpy, one pass per tree level over all open
+nodes at once) and persistent-lane traversal on the device.
+
+Layout (structure of arrays, flat, sentinel-terminated):
+
+* ``nodes`` (n_inner, 16) float: row ``i`` holds the boxes of BOTH children of inner node ``i``
+  (``lo_a, hi_a, lo_b, hi_b``, 12 values) and the two child references bit-cast into the float
+  row (cols 12, 13), so one gather of one 64-byte row is one node visit ("test both children's
+  boxes, push far, go near"). A child reference ``r >= 0`` is an inner node; ``r < 0`` is a leaf
+  ``~r = start << leaf_bits | (count - 1)`` over rows of ``tris``; ``r == n_inner`` (sentinel) is
+  an empty child with an empty box.
+* ``tris`` (n_tris + leaf_size, 10) float: triangles pre-gathered in leaf order, ``v0, v1, v2``
+  and the original face id bit-cast in col 9; padded by one leaf block so a leaf is always read as a
+  fixed ``leaf_size`` block (masked by its count).
+
+Faces of exactly zero area (or with non-finite vertices) are dropped at build: they can never be hit.
+"""
+
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .base import AbstractAccel, Hits
+from . import _traverse
+
+
+def _float_dtype(vertices: np.ndarray):
+    if jax.config.jax_enable_x64 and vertices.dtype == np.float64:
+        return np.float64
+    return np.float32
+
+
+def _int_for(dtype):
+    return np.int64 if dtype == np.float64 else np.int32
+
+
+def valid_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Bool mask of faces with nonzero area and finite vertices (host, float64)."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    if tri.shape[0] == 0:
+        return np.zeros(0, bool)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return np.isfinite(tri).all(axis=(1, 2)) & (np.abs(n).max(axis=1) > 0)
+
+
+def _half_area(lo, hi):
+    e = np.maximum(hi - lo, 0.0)
+    e = np.where(np.isfinite(e), e, 0.0)
+    return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
+
+
+def _segment_bounds(lo, hi, offsets):
+    return np.minimum.reduceat(lo, offsets, axis=0), np.maximum.reduceat(hi, offsets, axis=0)
+
+
+def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.0):
+    """Host build. Returns a dict of numpy arrays and stats."""
+    t_start = time.perf_counter()
+    vertices = np.asarray(vertices)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    fdt = _float_dtype(vertices)
+    if leaf_size < 1 or leaf_size > 64:
+        raise ValueError(f"build_accel(kind='bvh'): leaf_size must be in [1, 64], got {leaf_size}")
+    if bins < 2:
+        raise ValueError(f"build_accel(kind='bvh'): bins must be >= 2, got {bins}")
+    leaf_bits = max(1, int(np.ceil(np.log2(leaf_size))))
+    keep = np.nonzero(valid_faces(vertices, faces))[0]
+    tri = vertices.astype(fdt)[faces[keep]]  # (n, 3, 3)
+    n = tri.shape[0]
+    if n and (n + leaf_size) << leaf_bits >= np.iinfo(np.int32).max and fdt == np.float32:
+        raise ValueError(f"build_accel(kind='bvh'): too many triangles ({n}) for int32 leaf refs")
+    tlo = tri.min(axis=1).astype(np.float64)
+    thi = tri.max(axis=1).astype(np.float64)
+    cent = 0.5 * (tlo + thi)
+
+    order = np.arange(n, dtype=np.int64)
+    # build nodes, appended level by level: start, count, box; parent -> first child links
+    b_start, b_count, b_lo, b_hi, links = [], [], [], [], []
+    n_built = 0
+
+    def add_nodes(starts, counts, lo, hi):
+        nonlocal n_built
+        b_start.append(starts)
+        b_count.append(counts)
+        b_lo.append(lo)
+        b_hi.append(hi)
+        ids = n_built + np.arange(len(starts))
+        n_built += len(starts)
+        return ids
+
+    if n:
+        root_lo, root_hi = tlo.min(axis=0), thi.max(axis=0)
+    else:
+        root_lo, root_hi = np.full(3, np.inf), np.full(3, -np.inf)
+    open_ids = add_nodes(np.array([0]), np.array([n]), root_lo[None], root_hi[None])
+    open_start, open_count = np.array([0]), np.array([n])
+    depth = 0
+    B = bins
+    while True:
+        m = open_count > leaf_size
+        open_ids, open_start, open_count = open_ids[m], open_start[m], open_count[m]
+        k = len(open_ids)
+        if k == 0:
+            break
+        depth += 1
+        offsets = np.concatenate([[0], np.cumsum(open_count)[:-1]])
+        total = int(open_count.sum())
+        seg = np.repeat(np.arange(k), open_count)
+        local = np.arange(total) - offsets[seg]
+        pos = open_start[seg] + local
+        ids = order[pos]
+        c = cent[ids]
+        lo, hi = tlo[ids], thi[ids]
+        cmin, cmax = _segment_bounds(c, c, offsets)
+        ext = cmax - cmin
+        scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1.0), 0.0)
+        binidx = np.clip(((c - cmin[seg]) * scale[seg]).astype(np.int64), 0, B - 1)  # (total, 3)
+        best_cost = np.full(k, np.inf)
+        best_axis = np.zeros(k, np.int64)
+        best_split = np.zeros(k, np.int64)
+        for a in range(3):
+            key = seg * B + binidx[:, a]
+            cnt = np.bincount(key, minlength=k * B).reshape(k, B)
+            blo = np.full((k * B, 3), np.inf)
+            bhi = np.full((k * B, 3), -np.inf)
+            np.minimum.at(blo, key, lo)
+            np.maximum.at(bhi, key, hi)
+            blo, bhi = blo.reshape(k, B, 3), bhi.reshape(k, B, 3)
+            l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
+            l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
+            r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
+            r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
+            l_n = np.cumsum(cnt, axis=1)[:, :-1]
+            r_n = open_count[:, None] - l_n
+            cost = _half_area(l_lo, l_hi) * l_n + _half_area(r_lo, r_hi) * r_n
+            cost = np.where((l_n > 0) & (r_n > 0), cost, np.inf)
+            j = np.argmin(cost, axis=1)
+            cj = cost[np.arange(k), j]
+            better = cj < best_cost
+            best_cost = np.where(better, cj, best_cost)
+            best_axis = np.where(better, a, best_axis)
+            best_split = np.where(better, j, best_split)
+        fallback = ~np.isfinite(best_cost)  # all centroids in one bin: split the range in half
+        go_left = binidx[np.arange(total), best_axis[seg]] <= best_split[seg]
+        go_left = np.where(fallback[seg], local < open_count[seg] // 2, go_left)
+        # stable partition inside every segment
+        cl = np.cumsum(go_left)
+        seg_base = np.concatenate([[0], cl])[offsets]  # lefts before the segment
+        lefts_before = cl - go_left - seg_base[seg]
+        n_left = np.add.reduceat(go_left.astype(np.int64), offsets)
+        new_local = np.where(go_left, lefts_before, n_left[seg] + (local - lefts_before))
+        order[open_start[seg] + new_local] = ids
+        dst = offsets[seg] + new_local
+        lo_new = np.empty_like(lo)
+        hi_new = np.empty_like(hi)
+        lo_new[dst], hi_new[dst] = lo, hi
+        n_right = open_count - n_left
+        ch_off = np.stack([offsets, offsets + n_left], axis=1).reshape(-1)
+        ch_lo, ch_hi = _segment_bounds(lo_new, hi_new, ch_off)
+        ch_start = np.stack([open_start, open_start + n_left], axis=1).reshape(-1)
+        ch_count = np.stack([n_left, n_right], axis=1).reshape(-1)
+        ch_ids = add_nodes(ch_start, ch_count, ch_lo, ch_hi)
+        links.append((open_ids, ch_ids[0::2]))
+        open_ids, open_start, open_count = ch_ids, ch_start, ch_count
+
+    left = np.full(n_built, -1, np.int64)
+    for parents, first in links:
+        left[parents] = first
+    right = np.where(left >= 0, left + 1, -1)
+    start = np.concatenate(b_start)
+    count = np.concatenate(b_count)
+    nlo, nhi = np.concatenate(b_lo), np.concatenate(b_hi)
+    is_inner = left >= 0
+    if n <= leaf_size:  # root is a leaf: wrap it in an inner node with one empty child
+        is_inner[0] = True
+    inner = np.nonzero(is_inner)[0]  # BFS order; root first
+    n_inner = len(inner)
+    inner_index = np.full(len(start), -1, np.int64)
+    inner_index[inner] = np.arange(n_inner)
+    idt = _int_for(fdt)
+
+    def ref_of(b):
+        leaf_ref = ~((start[b] << leaf_bits) | np.maximum(count[b] - 1, 0))
+        r = np.where(left[b] >= 0, inner_index[b], leaf_ref)
+        return np.where(count[b] == 0, n_inner, r)
+
+    empty = np.concatenate([np.full(3, np.inf), np.full(3, -np.inf)])
+    if n <= leaf_size:
+        a_box = np.concatenate([nlo[0], nhi[0]])[None] if n else empty[None]
+        b_box = empty[None]
+        a_ref = np.array([~(0 << leaf_bits | max(n - 1, 0)) if n else n_inner])
+        b_ref = np.array([n_inner])
+    else:
+        la, rb = left[inner], right[inner]
+        a_box = np.concatenate([nlo[la], nhi[la]], axis=1)
+        b_box = np.concatenate([nlo[rb], nhi[rb]], axis=1)
+        a_ref, b_ref = ref_of(la), ref_of(rb)
+    refs = np.stack([a_ref, b_ref, np.zeros_like(a_ref), np.zeros_like(a_ref)], axis=1).astype(idt)
+    nodes = np.concatenate(
+        [a_box.astype(fdt), b_box.astype(fdt), refs.view(fdt)], axis=1
+    )  # (n_inner, 16)
+    assert nodes.shape == (n_inner, 16)
+
+    prim = keep[order].astype(idt)
+    tris = np.zeros((n + leaf_size, 10), fdt)
+    tris[:n, :9] = tri[order].reshape(n, 9)
+    tris[:n, 9] = prim.view(fdt)
+
+    # SAH cost (relative to the root surface area; traversal cost per inner node, 1 per triangle)
+    root_area = _half_area(root_lo, root_hi)
+    area = _half_area(nlo, nhi) / (root_area if root_area > 0 else 1.0)
+    leaves = (~is_inner) & (count > 0)
+    sah = float(traversal_cost * area[is_inner].sum() + (area[leaves] * count[leaves]).sum())
+    stats = dict(
+        kind="bvh",
+        n_triangles=int(n),
+        n_dropped_degenerate=int(len(faces) - n),
+        n_nodes=int(len(start)),
+        n_inner=int(n_inner),
+        n_leaves=int(leaves.sum()),
+        max_depth=int(depth),
+        leaf_size=int(leaf_size),
+        bins=int(bins),
+        sah_cost=sah,
+        mean_leaf_fill=float(count[leaves].mean()) if leaves.any() else 0.0,
+        build_time_s=time.perf_counter() - t_start,
+    )
+    return dict(nodes=nodes, tris=tris, leaf_bits=leaf_bits, stack_size=depth + 2, stats=stats)
+
+
+class BVH(AbstractAccel):
+    """Binary BVH (see module docstring for the layout). Build with ``build_accel(v, f, "bvh")``.
+
+    Static settings: ``leaf_size``, ``leaf_bits``, ``stack_size`` (max depth + 2, measured at build,
+    so the stack can never overflow), ``lanes`` (persistent-lane pool size), ``steps`` (traversal
+    steps per while-loop iteration). ``stats`` is a static tuple of ``(name, value)``: node/leaf
+    counts, depth, SAH cost, build time; ``dict(bvh.stats)``.
+    """
+
+    nodes: Float[Array, "n_inner 16"]
+    tris: Float[Array, "n_tris_padded 10"]
+    leaf_size: int = eqx.field(static=True)
+    leaf_bits: int = eqx.field(static=True)
+    stack_size: int = eqx.field(static=True)
+    lanes: int = eqx.field(static=True)
+    steps: int = eqx.field(static=True)
+    stats: tuple = eqx.field(static=True)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.nodes.nbytes + self.tris.nbytes)
+
+    @property
+    def n_inner(self) -> int:
+        return int(self.nodes.shape[0])
+
+    def intersect(self, origins, directions, tmax, active) -> Hits:
+        return _traverse.traverse(self, origins, directions, tmax, active, any_hit=False)
+
+    def occluded(self, origins, directions, tmax, active):
+        return _traverse.traverse(self, origins, directions, tmax, active, any_hit=True)
+
+
+def build_bvh(vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1) -> BVH:
+    """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options."""
+    arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins)
+    stats = dict(arrs["stats"])
+    stats["nbytes"] = int(arrs["nodes"].nbytes + arrs["tris"].nbytes)
+    stats["bytes_per_triangle"] = stats["nbytes"] / max(stats["n_triangles"], 1)
+    return BVH(
+        nodes=jnp.asarray(arrs["nodes"]),
+        tris=jnp.asarray(arrs["tris"]),
+        leaf_size=int(leaf_size),
+        leaf_bits=int(arrs["leaf_bits"]),
+        stack_size=int(arrs["stack_size"]),
+        lanes=int(lanes),
+        steps=int(steps),
+        stats=tuple(sorted(stats.items())),
+    )

@@ -1,0 +1,45 @@
+"""Axis-aligned boxes: robust slab test (single ray; vmap outside) and host-side helpers.
+
+The slab test is conservative in floating point (Ize 2013, "Robust BVH Ray Traversal"): the far
+distance is scaled up by a few ulps so a box touched by a watertight triangle hit is never culled.
+Zero direction components are replaced by a tiny signed value so no ``0 * inf = nan`` appears.
+Empty boxes are stored as ``lo = +inf, hi = -inf`` and never hit.
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+
+class SlabRay(NamedTuple):
+    o: Float[Array, "3"]
+    inv_d: Float[Array, "3"]
+    neg: Bool[Array, "3"]  # inv_d < 0: the near plane is the box's hi plane
+
+
+def far_scale(dtype) -> float:
+    return float(1.0 + 4.0 * np.finfo(dtype).eps)
+
+
+def slab_ray(o: Float[Array, "3"], d: Float[Array, "3"]) -> SlabRay:
+    tiny = jnp.asarray(np.finfo(d.dtype).tiny ** 0.5, d.dtype)
+    safe = jnp.where(jnp.abs(d) < tiny, jnp.where(d < 0, -tiny, tiny), d)
+    inv_d = 1.0 / safe
+    return SlabRay(o=o, inv_d=inv_d, neg=inv_d < 0)
+
+
+def intersect_aabb(ray: SlabRay, lo: Float[Array, "3"], hi: Float[Array, "3"], tmax):
+    """Entry distance and hit flag for the interval ``[0, tmax]``."""
+    near = jnp.where(ray.neg, hi, lo)
+    far = jnp.where(ray.neg, lo, hi)
+    t0 = (near - ray.o) * ray.inv_d
+    t1 = (far - ray.o) * ray.inv_d * far_scale(lo.dtype)
+    tn = jnp.maximum(jnp.max(t0, axis=-1), 0)
+    tf = jnp.minimum(jnp.min(t1, axis=-1), tmax)
+    return tn <= tf, tn
+
+
+def empty_box(dtype=np.float32) -> np.ndarray:
+    return np.array([np.inf] * 3 + [-np.inf] * 3, dtype=dtype)
