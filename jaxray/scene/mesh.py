@@ -72,19 +72,21 @@ def validate_mesh(vertices, faces, *, where: str, repair: bool = False) -> MeshD
         )
     if np.abs(v).max(initial=0.0) > np.finfo(np.float32).max:
         raise SceneError(f"{where}: vertex coordinates overflow float32")
-    f = np.asarray(faces)
+    try:
+        f = np.asarray(faces)
+    except (TypeError, ValueError):
+        f = np.asarray(None)  # ragged lists: reported as a bad shape below
     if f.size == 0:
         raise SceneError(f"{where}: mesh is empty (no faces); expected at least one triangle")
-    if f.dtype.kind not in "iu":
-        if f.dtype.kind == "f" and np.isfinite(f).all() and (f == np.round(f)).all():
-            f = f.astype(np.int64)
-        else:
-            raise SceneError(f"{where}: face indices have dtype {f.dtype}; expected integers")
-    if f.ndim != 2 or f.shape[1] != 3:
+    if f.ndim != 2 or f.shape[1] != 3 or f.dtype == object:
         n = f.shape[1] if f.ndim == 2 else "?"
         raise SceneError(
             f"{where}: faces have shape {f.shape} ({n} indices per face); expected triangles, (F, 3)"
         )
+    if f.dtype.kind not in "iu":
+        ok = f.dtype.kind == "f" and np.isfinite(f).all() and (f == np.round(f)).all()
+        if not ok or np.abs(f).max() >= 2**62:
+            raise SceneError(f"{where}: face indices have dtype {f.dtype}; expected integers")
     f = f.astype(np.int64)
     lo, hi = int(f.min()), int(f.max())
     if lo < 0 or hi >= len(v):

@@ -75,11 +75,12 @@ def compose(transforms: Iterable[np.ndarray]) -> np.ndarray:
 def transform_points(m: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 affine/projective ``m`` to (N, 3) points in float64; return float32."""
     p = np.asarray(points, np.float64)
-    h = p @ m[:3, :3].T + m[:3, 3]
-    w = p @ m[3, :3] + m[3, 3]
-    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0]):
-        h = h / w[:, None]
-    return h.astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # callers check finiteness
+        h = p @ m[:3, :3].T + m[:3, 3]
+        if not np.array_equal(m[3], [0.0, 0.0, 0.0, 1.0]):
+            h = h / (p @ m[3, :3] + m[3, 3])[:, None]
+        h[np.abs(h) > np.finfo(np.float32).max] = np.inf
+        return h.astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------- meshes

@@ -37,6 +37,7 @@ SHAPE_TYPES = ("mesh", "rectangle", "cube", "sphere")
 LIGHT_TYPES = ("point",)
 TRANSFORM_OPS = ("translate", "scale", "rotate", "matrix", "lookat")
 DATA_PREFIX = "data:"
+_FMAX = float(np.finfo(np.float32).max)
 
 _TOP_KEYS = ("description", "spp", "accel", "integrator", "camera", "materials", "shapes", "lights")
 _SHAPE_COMMON = ("type", "name", "material", "emitter", "to_world", "flip_normals")
@@ -117,6 +118,9 @@ def read_yaml(path: Path) -> Any:
         what = getattr(e, "problem", None) or str(e)
         ctx = getattr(e, "context", None)
         detail = f"{ctx}, {what}" if ctx else what
+        cmark = getattr(e, "context_mark", None)
+        if cmark is not None and mark is not None and cmark.line != mark.line:
+            detail += f" (the construct started on line {cmark.line + 1})"
         raise SceneError(f"{path}{line}: malformed YAML: {detail}") from None
 
 
@@ -188,8 +192,8 @@ def _num(x: Any, at: _At, *, lo=None, hi=None, lo_open=False, hi_open=False) -> 
     if not _is_num(x):
         raise at.error(f"expected a number, got {_show(x)}")
     v = float(x)
-    if not np.isfinite(v):
-        raise at.error(f"expected a finite number, got {x}")
+    if not (np.isfinite(v) and abs(v) <= _FMAX):
+        raise at.error(f"expected a finite number (|x| <= {_FMAX:.3g}, float32), got {x}")
     if lo is not None and (v < lo or (lo_open and v == lo)):
         raise at.error(f"is {x}; expected {'>' if lo_open else '>='} {lo}")
     if hi is not None and (v > hi or (hi_open and v == hi)):
@@ -233,8 +237,8 @@ def _vec3(x: Any, at: _At, *, lo: float | None = None, hi: float | None = None,
         extra = " (or one number)" if allow_scalar else ""
         raise at.error(f"expected a list of 3 numbers{extra}, got {_show(x)}")
     v = tuple(float(c) for c in x)
-    if not all(np.isfinite(v)):
-        raise at.error(f"expected finite numbers, got {list(x)}")
+    if not all(np.isfinite(c) and abs(c) <= _FMAX for c in v):
+        raise at.error(f"expected finite numbers (|x| <= {_FMAX:.3g}, float32), got {list(x)}")
     if lo is not None and min(v) < lo:
         raise at.error(f"is {list(x)}; expected every component >= {lo}")
     if hi is not None and max(v) > hi:
@@ -245,6 +249,14 @@ def _vec3(x: Any, at: _At, *, lo: float | None = None, hi: float | None = None,
 # ---------------------------------------------------------------------------------- transforms
 def parse_transform(x: Any, at: _At) -> np.ndarray:
     """A list of one-key mappings, composed in the order listed (first = applied first)."""
+    try:
+        with np.errstate(over="raise", invalid="raise"):
+            return _parse_transform(x, at)
+    except FloatingPointError:
+        raise at.error("transform overflows float64 (values too large)") from None
+
+
+def _parse_transform(x: Any, at: _At) -> np.ndarray:
     if isinstance(x, Mapping):
         x = [x]
     if not isinstance(x, list):
@@ -303,9 +315,12 @@ def _lookat(d: Mapping, at: _At) -> np.ndarray:
     t = _vec3(d["target"], at.key(d, "target"))
     u = _vec3(d.get("up", [0, 1, 0]), at.key(d, "up"))
     try:
-        return shp.lookat(o, t, u)
+        with np.errstate(over="raise", invalid="raise"):
+            return shp.lookat(o, t, u)
     except SceneError as e:
         raise at.error(str(e)) from None
+    except FloatingPointError:
+        raise at.error("look-at overflows (coordinates too large)") from None
 
 
 # ---------------------------------------------------------------------------------- sections

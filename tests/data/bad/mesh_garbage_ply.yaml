@@ -1,0 +1,9 @@
+# expect: mesh_garbage_ply.yaml:7: shapes[0].file
+# expect: garbage.ply: not a PLY file
+camera: {origin: [0, 0, -5], target: [0, 0, 0]}
+materials: {white: {reflectance: [0.8, 0.8, 0.8]}}
+shapes:
+  - type: mesh
+    file: meshes/garbage.ply
+    material: white
+    emitter: {radiance: [1, 1, 1]}

@@ -1,0 +1,9 @@
+# expect: mesh_inf.yaml:7: shapes[0].file
+# expect: vertices are NaN or infinite (first: vertex 2
+camera: {origin: [0, 0, -5], target: [0, 0, 0]}
+materials: {white: {reflectance: [0.8, 0.8, 0.8]}}
+shapes:
+  - type: mesh
+    file: meshes/inf.obj
+    material: white
+    emitter: {radiance: [1, 1, 1]}

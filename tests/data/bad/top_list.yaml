@@ -1,0 +1,3 @@
+# expect: top_list.yaml:2: expected a mapping at the top level
+- camera
+- shapes

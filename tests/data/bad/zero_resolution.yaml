@@ -1,0 +1,9 @@
+# expect: zero_resolution.yaml:5: camera.height: is 0; expected an integer >= 1
+camera:
+  origin: [0, 0, -5]
+  target: [0, 0, 0]
+  height: 0
+materials:
+  white: {reflectance: [0.8, 0.8, 0.8]}
+shapes:
+  - {type: rectangle, material: white, emitter: {radiance: [1, 1, 1]}}
