@@ -348,3 +348,17 @@ def test_data_dir_resolution(monkeypatch, tmp_path):
     with pytest.raises(SceneError, match="no data folder|does not exist"):
         monkeypatch.setattr(jdata, "data_dir", lambda: None)
         jdata.data_path("x")
+
+
+def test_docs_example_loads(tmp_path):
+    jdata.require_data("stanford", "bunny_bun_zipper.ply")
+    text = (REPO / "docs" / "scene-format.md").read_text()
+    example = text.split("```yaml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "floor.obj").write_text("v -5 0 -5\nv -5 0 5\nv 5 0 5\nv 5 0 -5\nf 1 2 3 4\n")
+    (tmp_path / "example.yaml").write_text(example)
+    s = load_scene(tmp_path / "example.yaml")
+    assert [x.name for x in s.shapes] == ["lamp", "sphere1", "bunny_bun_zipper", "floor"]
+    lamp = s.shapes[0]
+    assert (shp.face_normals(lamp.vertices, lamp.faces)[:, 1] < 0).all()  # faces down, as commented
+    assert s.materials["paper"].two_sided and len(s.point_lights) == 1
