@@ -191,13 +191,15 @@ def test_subset_features(tmp_path):
     assert (s.camera.width, s.camera.height, s.camera.fov, s.camera.fov_axis) == (8, 4, 45.0, "x")
 
 
-def test_mitsuba_defaults(tmp_path):
+def test_mitsuba_defaults(tmp_path, caplog):
     p = write(tmp_path, "d.xml", """
         <scene version="3.0.0">
             <sensor type="perspective"/>
             <shape type="rectangle"><emitter type="area"/></shape>
+            <emitter type="area" id="unused"/>
         </scene>""")
     s = load_scene(p)
+    assert 'd.xml:4: <emitter type="area" id="unused"> is not attached to any shape; ignored' in caplog.text
     assert (s.camera.width, s.camera.height, s.spp) == (768, 576, 4)
     assert s.camera.fov == pytest.approx(39.5978, abs=1e-4) and s.camera.fov_axis == "x"
     assert s.shapes[0].emission == (1.0, 1.0, 1.0)
@@ -225,7 +227,9 @@ SHAPE = '<shape type="rectangle"><emitter type="area"/></shape>'
         (f'{SENSOR}\n<integrator type="path"><integer name="max_depth" value="-1"/></integrator>\n{SHAPE}', 7,
          "max_depth -1; jaxray needs a finite max_depth >= 1"),
         (f'{SENSOR}\n<integrator type="volpath"/>\n{SHAPE}', 7, "unsupported integrator type 'volpath'; supported: path"),
-        (f'{SENSOR}\n<emitter type="area" id="lonely"/>\n{SHAPE}', 7, "area emitter is not attached to any shape"),
+        (f'{SENSOR}\n<emitter type="area" id="e"/>\n<shape type="cube"><ref id="e"/></shape>\n'
+         '<shape type="rectangle"><ref id="e"/></shape>', 7,
+         "area emitter is already attached to the shape at line 8; an area emitter can be attached to one shape only"),
         (f'{SENSOR}\n<emitter type="envmap"/>\n{SHAPE}', 7, "unsupported emitter type 'envmap'; supported: area, point"),
         (f'{SENSOR}\n<shape type="obj"><string name="filename" value="nope.obj"/></shape>', 7,
          "file 'nope.obj' not found (tried"),

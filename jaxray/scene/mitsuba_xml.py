@@ -25,6 +25,7 @@ of the XML file that names them, then the folder of the top-level scene file.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import re
@@ -39,6 +40,8 @@ from .._errors import SceneError
 from . import shapes as shp
 from .description import Camera, IntegratorSettings, Material, PointLight, Scene, Shape
 from .mesh import load_mesh
+
+log = logging.getLogger("jaxray.scene")
 
 SHAPE_TYPES = ("obj", "ply", "rectangle", "cube", "sphere")
 BSDF_TYPES = ("diffuse", "twosided")
@@ -371,7 +374,7 @@ class _Importer:
             self._collect_ids(n)
         self.materials: dict[str, Material] = {}
         self.bsdf_names: dict[int, str] = {}
-        self.used_area: set[int] = set()
+        self.used_area: dict[int, int] = {}  # id(emitter node) -> line of its shape
 
     def _collect_ids(self, n: _Node) -> None:
         if "id" in n.attrib and n.tag != "ref":
@@ -432,15 +435,20 @@ class _Importer:
         raise node.error(f"unsupported bsdf type {typ!r}; supported: {', '.join(BSDF_TYPES)}")
 
     # -------------------------------------------------------------- emitters
-    def area_radiance(self, node: _Node) -> tuple[float, float, float]:
+    def area_radiance(self, node: _Node, shape_line: int) -> tuple[float, float, float]:
         typ = node.get("type")
         _check_attrs(node, ("type", "id", "name"))
         if typ != "area":
             raise node.error(f"a shape's emitter must be type 'area', got {typ!r}")
+        if id(node) in self.used_area:
+            raise node.error(
+                f"area emitter is already attached to the shape at line {self.used_area[id(node)]}; "
+                "an area emitter can be attached to one shape only (as in Mitsuba)"
+            )
         p = _props(node, ())
         rad = _color(p, "radiance", 1.0, node)
         p.finish(("radiance",))
-        self.used_area.add(id(node))
+        self.used_area[id(node)] = shape_line
         return rad  # type: ignore[return-value]
 
     def point_light(self, node: _Node) -> PointLight:
@@ -508,7 +516,7 @@ class _Importer:
             else:
                 if emission is not None:
                     raise o.error("shape has more than one emitter")
-                emission = self.area_radiance(t)
+                emission = self.area_radiance(t, node.line)
         if mat_name is None:
             mat_name = DEFAULT_MATERIAL
             self.materials.setdefault(DEFAULT_MATERIAL, Material("diffuse", (0.5, 0.5, 0.5)))
@@ -633,9 +641,9 @@ class _Importer:
                     raise n.error(f"only one integrator is supported (first at line {integ_node.line})")
                 integ_node = n
                 integ = self.integrator(n)
-        for n in area_nodes:
+        for n in area_nodes:  # Mitsuba ignores an area emitter that no shape references
             if id(n) not in self.used_area:
-                raise n.error("area emitter is not attached to any shape (reference it from a <shape>)")
+                log.warning("%s:%d: %s is not attached to any shape; ignored", n.file, n.line, n.desc())
         if camera is None:
             raise SceneError(f"{self.path}: no <sensor>; expected one <sensor type=\"perspective\">")
         names: set[str] = set()
