@@ -112,24 +112,50 @@ VALID = {
     "spp": 4,
     "accel": "bvh",
     "integrator": {"type": "path", "max_depth": 3},
-    "camera": {"type": "perspective", "origin": [0, 0, -5], "target": [0, 0, 0], "up": [0, 1, 0],
-               "fov": 45, "fov_axis": "y", "width": 8, "height": 8},
+    "camera": {
+        "type": "perspective",
+        "origin": [0, 0, -5],
+        "target": [0, 0, 0],
+        "up": [0, 1, 0],
+        "fov": 45,
+        "fov_axis": "y",
+        "width": 8,
+        "height": 8,
+    },
     "materials": {"white": {"type": "diffuse", "reflectance": [0.8, 0.8, 0.8]}},
     "shapes": [
-        {"type": "rectangle", "material": "white", "emitter": {"radiance": [1, 1, 1]},
-         "to_world": [{"scale": 2}, {"rotate": {"axis": [0, 1, 0], "angle": 10}}]},
-        {"type": "sphere", "center": [0, 0, 1], "radius": 0.5, "subdivisions": 1,
-         "material": {"reflectance": 0.5}},
-        {"type": "mesh", "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "faces": [[0, 1, 2]],
-         "material": "white"},
+        {
+            "type": "rectangle",
+            "material": "white",
+            "emitter": {"radiance": [1, 1, 1]},
+            "to_world": [{"scale": 2}, {"rotate": {"axis": [0, 1, 0], "angle": 10}}],
+        },
+        {
+            "type": "sphere",
+            "center": [0, 0, 1],
+            "radius": 0.5,
+            "subdivisions": 1,
+            "material": {"reflectance": 0.5},
+        },
+        {
+            "type": "mesh",
+            "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+            "faces": [[0, 1, 2]],
+            "material": "white",
+        },
     ],
     "lights": [{"type": "point", "position": [0, 1, 0], "intensity": [1, 1, 1]}],
 }
 
 _JUNK = st.one_of(
-    st.none(), st.booleans(), st.integers(-3, 3), st.floats(allow_nan=True, allow_infinity=True),
-    st.text(max_size=5), st.lists(st.integers(-2, 2), max_size=4),
-    st.lists(st.text(max_size=2), max_size=3), st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+    st.none(),
+    st.booleans(),
+    st.integers(-3, 3),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
+    st.lists(st.integers(-2, 2), max_size=4),
+    st.lists(st.text(max_size=2), max_size=3),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
 )
 
 

@@ -26,7 +26,7 @@ def _nums(s: str) -> tuple[float, ...]:
 def _canon(v, f) -> list:
     tri = np.asarray(v, np.float64)[np.asarray(f)].round(3)
     out = []
-    for t in map(lambda t: [tuple(p) for p in t], tri):
+    for t in ([tuple(p) for p in t] for t in tri):
         k = min(range(3), key=lambda i: t[i])
         out.append(tuple(t[(k + j) % 3] for j in range(3)))
     return sorted(out)
@@ -61,7 +61,11 @@ def test_cbox_fields_match_the_xml_files(cbox_xml):
     sensor = base.find("sensor")
     floats = {f.get("name"): float(f.get("value")) for f in sensor.iter("float")}
     cam = scene.camera
-    assert (cam.fov, cam.near_clip, cam.far_clip) == (floats["fov"], floats["near_clip"], floats["far_clip"])
+    assert (cam.fov, cam.near_clip, cam.far_clip) == (
+        floats["fov"],
+        floats["near_clip"],
+        floats["far_clip"],
+    )
     assert cam.fov_axis == sensor.find("string").get("value") == "smaller"
     la = sensor.find("transform/lookat")
     o, t, u = (_nums(la.get(k)) for k in ("origin", "target", "up"))
@@ -104,12 +108,18 @@ def test_cbox_matches_mitsuba_itself(cbox_xml):
     assert {k: sorted(v) for k, v in mine.items()} == {k: sorted(v) for k, v in theirs.items()}
     params = mi.traverse(ref)
     for name, m in ours.materials.items():
-        np.testing.assert_allclose(m.reflectance, np.array(params[f"{name}.reflectance.value"]), rtol=1e-6)
+        np.testing.assert_allclose(
+            m.reflectance, np.array(params[f"{name}.reflectance.value"]), rtol=1e-6
+        )
     np.testing.assert_allclose(
-        next(s.emission for s in ours.shapes if s.emission), np.array(params["area-emitter.radiance.value"]),
-        rtol=1e-6)
+        next(s.emission for s in ours.shapes if s.emission),
+        np.array(params["area-emitter.radiance.value"]),
+        rtol=1e-6,
+    )
     sensor = ref.sensors()[0]
-    np.testing.assert_allclose(ours.camera.to_world, np.array(sensor.world_transform().matrix), atol=1e-5)
+    np.testing.assert_allclose(
+        ours.camera.to_world, np.array(sensor.world_transform().matrix), atol=1e-5
+    )
     assert [ours.camera.width, ours.camera.height] == list(sensor.film().size())
     assert ours.spp == sensor.sampler().sample_count()
 
@@ -132,13 +142,20 @@ def write(tmp_path: Path, name: str, body: str) -> Path:
 
 def test_subset_features(tmp_path):
     write(tmp_path, "meshes/tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    write(tmp_path, "frag/mats.xml", """
+    write(
+        tmp_path,
+        "frag/mats.xml",
+        """
         <scene version="3.0.0">
             <default name="albedo" value="0.25"/>
             <bsdf type="twosided" id="two"><bsdf type="diffuse"><rgb name="reflectance" value="$albedo"/></bsdf></bsdf>
             <shape type="obj" id="tri"><string name="filename" value="meshes/tri.obj"/><ref id="two"/></shape>
-        </scene>""")
-    p = write(tmp_path, "scene.xml", f"""
+        </scene>""",
+    )
+    p = write(
+        tmp_path,
+        "scene.xml",
+        f"""
         <scene version="3.0.0">
             <default name="spp" value="8"/>
             <include filename="frag/mats.xml"/>
@@ -166,12 +183,15 @@ def test_subset_features(tmp_path):
             <emitter type="point">
                 <transform name="to_world"><translate x="1"/></transform>
             </emitter>
-        </scene>""")
+        </scene>""",
+    )
     s = load_mitsuba_xml(p, variables={"albedo": 0.5})
     names = [x.name for x in s.shapes]
     assert names == ["tri", "lamp", "cube2", "sphere3"]
     tri, lamp, cube, ball = s.shapes
-    assert s.materials[tri.material].two_sided and s.materials[tri.material].reflectance == (0.5,) * 3
+    assert (
+        s.materials[tri.material].two_sided and s.materials[tri.material].reflectance == (0.5,) * 3
+    )
     # lamp: scale 2, rotate +90 about x (normal +z -> -y), then translate
     assert lamp.emission == (1.0, 2.0, 3.0) and lamp.material == "mitsuba-default"
     n = shp.face_normals(lamp.vertices, lamp.faces)
@@ -186,20 +206,29 @@ def test_subset_features(tmp_path):
     assert ((nb * (ball.vertices[ball.faces].mean(1) - c)).sum(1) < 0).all()  # flipped: inward
     assert ball.emission == (4.0, 4.0, 4.0)
     assert [(pl.position, pl.intensity) for pl in s.point_lights] == [
-        ((0.0, 3.0, 0.0), (5.0, 5.0, 5.0)), ((1.0, 0.0, 0.0), (1.0, 1.0, 1.0))]
+        ((0.0, 3.0, 0.0), (5.0, 5.0, 5.0)),
+        ((1.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
+    ]
     assert (s.integrator.max_depth, s.integrator.rr_depth, s.spp) == (4, 2, 8)
     assert (s.camera.width, s.camera.height, s.camera.fov, s.camera.fov_axis) == (8, 4, 45.0, "x")
 
 
 def test_mitsuba_defaults(tmp_path, caplog):
-    p = write(tmp_path, "d.xml", """
+    p = write(
+        tmp_path,
+        "d.xml",
+        """
         <scene version="3.0.0">
             <sensor type="perspective"/>
             <shape type="rectangle"><emitter type="area"/></shape>
             <emitter type="area" id="unused"/>
-        </scene>""")
+        </scene>""",
+    )
     s = load_scene(p)
-    assert 'd.xml:4: <emitter type="area" id="unused"> is not attached to any shape; ignored' in caplog.text
+    assert (
+        'd.xml:4: <emitter type="area" id="unused"> is not attached to any shape; ignored'
+        in caplog.text
+    )
     assert (s.camera.width, s.camera.height, s.spp) == (768, 576, 4)
     assert s.camera.fov == pytest.approx(39.5978, abs=1e-4) and s.camera.fov_axis == "x"
     assert s.shapes[0].emission == (1.0, 1.0, 1.0)
@@ -213,42 +242,113 @@ SHAPE = '<shape type="rectangle"><emitter type="area"/></shape>'
 @pytest.mark.parametrize(
     "body, line, expected",
     [
-        (f'{SENSOR}\n<bsdf type="conductor" id="m"/>\n{SHAPE}', 7,
-         "<bsdf type=\"conductor\" id=\"m\">: unsupported bsdf type 'conductor'; supported: diffuse, twosided"),
-        (f'{SENSOR}\n<texture type="bitmap"/>\n{SHAPE}', 7,
-         "<texture type=\"bitmap\">: unsupported element; supported inside <scene>: <default>, <include>"),
-        (f'{SENSOR}\n<shape type="disk"/>', 7, "unsupported shape type 'disk'; supported: obj, ply, rectangle"),
-        (f'{SENSOR}\n<shape type="rectangle">\n<float name="radius" value="1"/>\n</shape>', 8,
-         "<float name=\"radius\">: unsupported property 'radius' for <shape type=\"rectangle\">; supported: to_world, flip_normals"),
-        (f'{SENSOR}\n<shape type="rectangle"><ref id="whte"/></shape>\n<bsdf type="diffuse" id="white"/>', 7,
-         "reference to undefined id 'whte'; did you mean 'white'?"),
-        (f'{SENSOR}\n<shape type="rectangle">\n<bsdf type="diffuse"><spectrum name="reflectance" value="400:0.1"/></bsdf></shape>', 8,
-         "<spectrum name=\"reflectance\">: unsupported element inside <bsdf type=\"diffuse\">"),
-        (f'{SENSOR}\n<integrator type="path"><integer name="max_depth" value="-1"/></integrator>\n{SHAPE}', 7,
-         "max_depth -1; jaxray needs a finite max_depth >= 1"),
-        (f'{SENSOR}\n<integrator type="volpath"/>\n{SHAPE}', 7, "unsupported integrator type 'volpath'; supported: path"),
-        (f'{SENSOR}\n<emitter type="area" id="e"/>\n<shape type="cube"><ref id="e"/></shape>\n'
-         '<shape type="rectangle"><ref id="e"/></shape>', 7,
-         "area emitter is already attached to the shape at line 8; an area emitter can be attached to one shape only"),
-        (f'{SENSOR}\n<emitter type="envmap"/>\n{SHAPE}', 7, "unsupported emitter type 'envmap'; supported: area, point"),
-        (f'{SENSOR}\n<shape type="obj"><string name="filename" value="nope.obj"/></shape>', 7,
-         "file 'nope.obj' not found (tried"),
-        (f'{SENSOR}\n<shape type="rectangle"><float name="x" value="$undefined"/></shape>', 7,
-         "uses undefined variable $undefined"),
-        (f'{SENSOR}\n<include filename="missing.xml"/>\n{SHAPE}', 7, "file 'missing.xml' not found"),
-        (f'{SENSOR}\n<shape type="rectangle"><transform name="to_world"><skew/></transform></shape>', 7,
-         "<skew>: unsupported transform element; supported: <translate>"),
-        (f'{SENSOR}\n<shape type="rectangle"><transform name="to_world">\n<lookat origin="0,0,0" target="0,1,0" up="0,1,0"/></transform></shape>', 8,
-         "parallel"),
-        (f'{SENSOR}\n<shape type="rectangle"><integer name="flip_normals" value="1"/></shape>', 7,
-         "property 'flip_normals' must be given as <boolean>"),
-        (f'{SENSOR}\n<shape type="rectangle"><emitter type="area"/></shape>\n<sensor type="thinlens"/>', 8,
-         "only one sensor is supported (first at line 2)"),
-        ('<sensor type="orthographic"/>', 1, "unsupported sensor type 'orthographic'; supported: perspective"),
+        (
+            f'{SENSOR}\n<bsdf type="conductor" id="m"/>\n{SHAPE}',
+            7,
+            '<bsdf type="conductor" id="m">: unsupported bsdf type \'conductor\'; supported: diffuse, twosided',
+        ),
+        (
+            f'{SENSOR}\n<texture type="bitmap"/>\n{SHAPE}',
+            7,
+            '<texture type="bitmap">: unsupported element; supported inside <scene>: <default>, <include>',
+        ),
+        (
+            f'{SENSOR}\n<shape type="disk"/>',
+            7,
+            "unsupported shape type 'disk'; supported: obj, ply, rectangle",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle">\n<float name="radius" value="1"/>\n</shape>',
+            8,
+            '<float name="radius">: unsupported property \'radius\' for <shape type="rectangle">; supported: to_world, flip_normals',
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle"><ref id="whte"/></shape>\n<bsdf type="diffuse" id="white"/>',
+            7,
+            "reference to undefined id 'whte'; did you mean 'white'?",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle">\n<bsdf type="diffuse"><spectrum name="reflectance" value="400:0.1"/></bsdf></shape>',
+            8,
+            '<spectrum name="reflectance">: unsupported element inside <bsdf type="diffuse">',
+        ),
+        (
+            f'{SENSOR}\n<integrator type="path"><integer name="max_depth" value="-1"/></integrator>\n{SHAPE}',
+            7,
+            "max_depth -1; jaxray needs a finite max_depth >= 1",
+        ),
+        (
+            f'{SENSOR}\n<integrator type="volpath"/>\n{SHAPE}',
+            7,
+            "unsupported integrator type 'volpath'; supported: path",
+        ),
+        (
+            (
+                f'{SENSOR}\n<emitter type="area" id="e"/>\n<shape type="cube"><ref id="e"/></shape>\n'
+                '<shape type="rectangle"><ref id="e"/></shape>'
+            ),
+            7,
+            "area emitter is already attached to the shape at line 8; an area emitter can be attached to one shape only",
+        ),
+        (
+            f'{SENSOR}\n<emitter type="envmap"/>\n{SHAPE}',
+            7,
+            "unsupported emitter type 'envmap'; supported: area, point",
+        ),
+        (
+            f'{SENSOR}\n<shape type="obj"><string name="filename" value="nope.obj"/></shape>',
+            7,
+            "file 'nope.obj' not found (tried",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle"><float name="x" value="$undefined"/></shape>',
+            7,
+            "uses undefined variable $undefined",
+        ),
+        (
+            f'{SENSOR}\n<include filename="missing.xml"/>\n{SHAPE}',
+            7,
+            "file 'missing.xml' not found",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle"><transform name="to_world"><skew/></transform></shape>',
+            7,
+            "<skew>: unsupported transform element; supported: <translate>",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle"><transform name="to_world">\n<lookat origin="0,0,0" target="0,1,0" up="0,1,0"/></transform></shape>',
+            8,
+            "parallel",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle"><integer name="flip_normals" value="1"/></shape>',
+            7,
+            "property 'flip_normals' must be given as <boolean>",
+        ),
+        (
+            f'{SENSOR}\n<shape type="rectangle"><emitter type="area"/></shape>\n<sensor type="thinlens"/>',
+            8,
+            "only one sensor is supported (first at line 2)",
+        ),
+        (
+            '<sensor type="orthographic"/>',
+            1,
+            "unsupported sensor type 'orthographic'; supported: perspective",
+        ),
         (SENSOR.replace('value="45"', 'value="180"'), 2, "fov 180.0; expected 0 < fov < 180"),
-        (SENSOR.replace('<film type="hdrfilm">', '<film type="hdrfilm"><rfilter type="gaussian"/>') + SHAPE, 5,
-         "unsupported rfilter type 'gaussian'; supported: box"),
-        (SENSOR.replace('"width" value="8"', '"width" value="0"') + SHAPE, 5, "resolution 0x4; expected positive"),
+        (
+            SENSOR.replace(
+                '<film type="hdrfilm">', '<film type="hdrfilm"><rfilter type="gaussian"/>'
+            )
+            + SHAPE,
+            5,
+            "unsupported rfilter type 'gaussian'; supported: box",
+        ),
+        (
+            SENSOR.replace('"width" value="8"', '"width" value="0"') + SHAPE,
+            5,
+            "resolution 0x4; expected positive",
+        ),
         (SENSOR.replace('value="45"', 'value="wide"'), 3, "value 'wide' is not a list of numbers"),
     ],
 )
@@ -280,12 +380,16 @@ def test_malformed_xml_and_cycles(tmp_path):
 
 def test_mesh_errors_carry_the_xml_location(tmp_path):
     write(tmp_path, "bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2 3\n")
-    p = write(tmp_path, "s.xml", f"""
+    p = write(
+        tmp_path,
+        "s.xml",
+        f"""
         <scene>{SENSOR}
             <shape type="obj"><string name="filename" value="bad.obj"/></shape>
-        </scene>""")
+        </scene>""",
+    )
     with pytest.raises(SceneError) as info:
         load_scene(p)
     msg = str(info.value)
-    assert msg.startswith(f"{p}:7: <shape type=\"obj\">: "), msg
+    assert msg.startswith(f'{p}:7: <shape type="obj">: '), msg
     assert "bad.obj:3: face index 3 refers to vertex 3, but only 2 vertices" in msg

@@ -37,7 +37,10 @@ def assert_same_scene(a: Scene, b: Scene, *, atol: float = 0.0) -> None:
     """Same shapes (names, triangles up to order, materials, emission), materials, camera, settings."""
     assert [s.name for s in a.shapes] == [s.name for s in b.shapes]
     for sa, sb in zip(a.shapes, b.shapes):
-        ta, tb = canonical_triangles(sa.vertices, sa.faces), canonical_triangles(sb.vertices, sb.faces)
+        ta, tb = (
+            canonical_triangles(sa.vertices, sa.faces),
+            canonical_triangles(sb.vertices, sb.faces),
+        )
         assert ta.shape == tb.shape, sa.name
         np.testing.assert_allclose(ta, tb, atol=atol, rtol=0, err_msg=sa.name)
         assert sa.material == sb.material, sa.name
@@ -184,8 +187,9 @@ def test_transform_order_and_ops():
     p = np.array([[1.0, 0.0, 0.0]])
     m = shp.compose([shp.translate([1, 0, 0]), shp.scale(2)])  # translate first, then scale
     np.testing.assert_allclose(shp.transform_points(m, p), [[4, 0, 0]])
-    np.testing.assert_allclose(shp.transform_points(shp.rotate([0, 0, 1], 90), p), [[0, 1, 0]],
-                               atol=1e-7)
+    np.testing.assert_allclose(
+        shp.transform_points(shp.rotate([0, 0, 1], 90), p), [[0, 1, 0]], atol=1e-7
+    )
     # Mitsuba look_at: +z toward the target, +y up, +x = up x dir (the image's left)
     m = shp.lookat([0, 0, 0], [0, 0, 1], [0, 1, 0])
     np.testing.assert_array_equal(m, np.eye(4))
@@ -206,15 +210,20 @@ def _base(**shape) -> dict:
 
 
 def test_yaml_transform_list_composes_in_order():
-    d = _base(to_world=[{"scale": [2, 1, 1]}, {"rotate": {"axis": [0, 0, 1], "angle": 90}},
-                        {"translate": [0, 0, 5]}])
+    d = _base(
+        to_world=[
+            {"scale": [2, 1, 1]},
+            {"rotate": {"axis": [0, 0, 1], "angle": 90}},
+            {"translate": [0, 0, 5]},
+        ]
+    )
     v = load_scene(d).shapes[0].vertices
     # corner (1, 1, 0) -> scale (2, 1, 0) -> rotate z 90 (-1, 2, 0) -> translate (-1, 2, 5)
     assert any(np.allclose(p, [-1, 2, 5], atol=1e-6) for p in v)
     m = [[1, 0, 0, 3], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
     v2 = load_scene(_base(to_world=[{"matrix": m}])).shapes[0].vertices
     np.testing.assert_allclose(v2, shp.rectangle()[0] + [3, 0, 0])
-    v3 = load_scene(_base(to_world=[{"matrix": sum(m, [])}])).shapes[0].vertices
+    v3 = load_scene(_base(to_world=[{"matrix": [x for row in m for x in row]}])).shapes[0].vertices
     np.testing.assert_array_equal(v2, v3)
     la = load_scene(_base(to_world=[{"lookat": {"origin": [0, 0, 0], "target": [0, 0, -1]}}]))
     n = shp.face_normals(la.shapes[0].vertices, la.shapes[0].faces)
@@ -223,12 +232,25 @@ def test_yaml_transform_list_composes_in_order():
 
 def test_yaml_features(tmp_path):
     d = _base(emitter={"radiance": 3.0}, flip_normals=True, name="lamp")
-    d["shapes"].append({"type": "sphere", "center": [0, 0, 2], "radius": 0.5, "subdivisions": 2,
-                        "material": {"type": "diffuse", "reflectance": [0.1, 0.2, 0.3],
-                                     "two_sided": True}})
+    d["shapes"].append(
+        {
+            "type": "sphere",
+            "center": [0, 0, 2],
+            "radius": 0.5,
+            "subdivisions": 2,
+            "material": {"type": "diffuse", "reflectance": [0.1, 0.2, 0.3], "two_sided": True},
+        }
+    )
     d["shapes"].append({"type": "cube", "material": "white", "to_world": [{"scale": 0.1}]})
-    d["camera"] = {"type": "orthographic", "origin": [0, 0, -5], "target": [0, 0, 0],
-                   "up": [0, 1, 0], "scale": 2.5, "width": 4, "height": 2}
+    d["camera"] = {
+        "type": "orthographic",
+        "origin": [0, 0, -5],
+        "target": [0, 0, 0],
+        "up": [0, 1, 0],
+        "scale": 2.5,
+        "width": 4,
+        "height": 2,
+    }
     d["integrator"] = {"max_depth": 3, "rr_depth": 2, "spp_per_pass": 8}
     d["spp"], d["accel"] = 16, "brute"
     s = load_scene(d)
@@ -239,7 +261,12 @@ def test_yaml_features(tmp_path):
     assert s.materials[ball.material].reflectance == (0.1, 0.2, 0.3)
     assert box.name == "cube2" and np.abs(box.vertices).max() == pytest.approx(0.1)
     assert s.point_lights[0].intensity == (2.0, 2.0, 2.0)
-    assert (s.camera.type, s.camera.scale, s.camera.width, s.camera.height) == ("orthographic", 2.5, 4, 2)
+    assert (s.camera.type, s.camera.scale, s.camera.width, s.camera.height) == (
+        "orthographic",
+        2.5,
+        4,
+        2,
+    )
     assert (s.integrator.max_depth, s.integrator.rr_depth, s.integrator.spp_per_pass) == (3, 2, 8)
     assert (s.spp, s.accel) == (16, "brute")
     cam = load_scene(_base()).camera
@@ -251,7 +278,8 @@ def test_mesh_paths_relative_and_data_prefix(tmp_path, monkeypatch):
     (tmp_path / "scene" / "meshes" / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     (tmp_path / "data" / "sub").mkdir(parents=True)
     (tmp_path / "data" / "sub" / "quad.obj").write_text(
-        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+    )
     yml = tmp_path / "scene" / "s.yaml"
     yml.write_text(
         "camera: {origin: [0, 0, -5], target: [0, 0, 0]}\n"
@@ -310,14 +338,18 @@ def test_obj_matches_trimesh_on_cbox_meshes():
         ref = trimesh.load(f, process=False, force="mesh")
         np.testing.assert_array_equal(
             canonical_triangles(ours.vertices, ours.faces),
-            canonical_triangles(np.asarray(ref.vertices, np.float32), ref.faces), err_msg=f.name)
+            canonical_triangles(np.asarray(ref.vertices, np.float32), ref.faces),
+            err_msg=f.name,
+        )
 
 
 def test_ply_through_trimesh(tmp_path):
     p = tmp_path / "t.ply"
-    p.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-                 "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
-                 "end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    p.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+        "end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"
+    )
     m = load_mesh(p)
     np.testing.assert_array_equal(m.faces, [[0, 1, 2]])
     np.testing.assert_array_equal(m.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
@@ -355,7 +387,9 @@ def test_docs_example_loads(tmp_path):
     text = (REPO / "docs" / "scene-format.md").read_text()
     example = text.split("```yaml\n", 1)[1].split("```", 1)[0]
     (tmp_path / "meshes").mkdir()
-    (tmp_path / "meshes" / "floor.obj").write_text("v -5 0 -5\nv -5 0 5\nv 5 0 5\nv 5 0 -5\nf 1 2 3 4\n")
+    (tmp_path / "meshes" / "floor.obj").write_text(
+        "v -5 0 -5\nv -5 0 5\nv 5 0 5\nv 5 0 -5\nf 1 2 3 4\n"
+    )
     (tmp_path / "example.yaml").write_text(example)
     s = load_scene(tmp_path / "example.yaml")
     assert [x.name for x in s.shapes] == ["lamp", "sphere1", "bunny_bun_zipper", "floor"]

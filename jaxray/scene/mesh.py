@@ -35,7 +35,9 @@ class MeshData:
     removed_degenerate: int = 0
 
 
-def load_mesh(path: str | os.PathLike, *, repair: bool = False, where: str | None = None) -> MeshData:
+def load_mesh(
+    path: str | os.PathLike, *, repair: bool = False, where: str | None = None
+) -> MeshData:
     """Read and validate a triangle mesh file. ``where`` prefixes errors (e.g. ``scene.yaml: shapes[0]``)."""
     path = Path(path)
     ctx = f"{where}: " if where else ""
@@ -60,7 +62,9 @@ def validate_mesh(vertices, faces, *, where: str, repair: bool = False) -> MeshD
     try:
         v = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise SceneError(f"{where}: vertices are not numeric ({e}); expected a (V, 3) array") from None
+        raise SceneError(
+            f"{where}: vertices are not numeric ({e}); expected a (V, 3) array"
+        ) from None
     if v.ndim != 2 or v.shape[1] != 3:
         raise SceneError(f"{where}: vertices have shape {v.shape}; expected (V, 3)")
     bad = ~np.isfinite(v).all(axis=1)
@@ -97,9 +101,7 @@ def validate_mesh(vertices, faces, *, where: str, repair: bool = False) -> MeshD
         )
     removed = 0
     if repair:
-        a = np.linalg.norm(
-            np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1
-        )
+        a = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
         keep = a > 0.0
         removed = int((~keep).sum())
         if removed:
@@ -178,8 +180,10 @@ def _read_obj(path: Path, ctx: str) -> tuple[np.ndarray, np.ndarray]:
                 "s, usemtl, mtllib, l or p (is this an OBJ file?)"
             )
     if not faces:
-        raise SceneError(f"{ctx}{path}: mesh is empty ({len(verts)} vertices, no faces); "
-                         "expected at least one 'f' line")
+        raise SceneError(
+            f"{ctx}{path}: mesh is empty ({len(verts)} vertices, no faces); "
+            "expected at least one 'f' line"
+        )
     return np.asarray(verts, np.float64), np.asarray(faces, np.int64)
 
 
@@ -213,7 +217,7 @@ def _read_trimesh(path: Path, ext: str, ctx: str) -> tuple[np.ndarray, np.ndarra
             )
     try:
         m = trimesh.load(str(path), process=False, force="mesh")
-    except Exception as e:  # trimesh raises many types for bad input; all mean "unreadable"
+    except Exception as e:  # noqa: BLE001 (trimesh raises many types; all mean "unreadable")
         raise SceneError(
             f"{ctx}{path}: cannot read as {ext[1:].upper()} mesh ({type(e).__name__}: {e}); "
             "expected a triangle mesh file"

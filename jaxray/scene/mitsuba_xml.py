@@ -63,10 +63,12 @@ class _Node:
     attrib: dict[str, str]
     file: str
     line: int
-    children: list["_Node"] = field(default_factory=list)
+    children: list[_Node] = field(default_factory=list)
 
     def desc(self) -> str:
-        extra = "".join(f' {k}="{self.attrib[k]}"' for k in ("type", "name", "id") if k in self.attrib)
+        extra = "".join(
+            f' {k}="{self.attrib[k]}"' for k in ("type", "name", "id") if k in self.attrib
+        )
         return f"<{self.tag}{extra}>"
 
     def error(self, msg: str) -> SceneError:
@@ -124,18 +126,19 @@ class _Expander:
     def subst(self, node: _Node) -> None:
         for k, v in node.attrib.items():
             if "$" in v:
-                def repl(m: re.Match) -> str:
-                    name = m.group(1)
-                    if name not in self.vars:
-                        raise node.error(
-                            f"attribute {k}={v!r} uses undefined variable ${name}; define it with "
-                            f"<default name=\"{name}\" value=\"...\"/> or pass variables={{'{name}': ...}}"
-                            f" (defined: {', '.join(sorted(self.vars)) or 'none'})"
-                        )
-                    self.referenced.add(name)
-                    return self.vars[name]
+                node.attrib[k] = _VAR.sub(
+                    lambda m, k=k, v=v: self._lookup(node, k, v, m.group(1)), v
+                )
 
-                node.attrib[k] = _VAR.sub(repl, v)
+    def _lookup(self, node: _Node, attr: str, value: str, name: str) -> str:
+        if name not in self.vars:
+            raise node.error(
+                f"attribute {attr}={value!r} uses undefined variable ${name}; define it with "
+                f'<default name="{name}" value="..."/> or pass variables={{\'{name}\': ...}}'
+                f" (defined: {', '.join(sorted(self.vars)) or 'none'})"
+            )
+        self.referenced.add(name)
+        return self.vars[name]
 
     def subst_tree(self, node: _Node) -> None:
         self.subst(node)
@@ -222,7 +225,9 @@ def _xyz(node: _Node, default: float, what: str) -> tuple[float, float, float]:
 def _check_attrs(node: _Node, allowed: tuple[str, ...]) -> None:
     for k in node.attrib:
         if k not in allowed:
-            raise node.error(f"unsupported attribute {k!r}; supported: {', '.join(allowed) or 'none'}")
+            raise node.error(
+                f"unsupported attribute {k!r}; supported: {', '.join(allowed) or 'none'}"
+            )
 
 
 def _transform(node: _Node) -> np.ndarray:
@@ -254,7 +259,9 @@ def _transform(node: _Node) -> np.ndarray:
                 m[:3, :3] = np.asarray(vals).reshape(3, 3)
                 mats.append(m)
             else:
-                raise c.error(f"matrix has {len(vals)} numbers; expected 16 (4x4) or 9 (3x3), row-major")
+                raise c.error(
+                    f"matrix has {len(vals)} numbers; expected 16 (4x4) or 9 (3x3), row-major"
+                )
         elif c.tag == "lookat":
             _check_attrs(c, ("origin", "target", "up"))
             o, t, u = (_numbers(c, c.get(k), k) for k in ("origin", "target", "up"))
@@ -282,7 +289,9 @@ class _Props:
             return default
         tag, value, n = self.values.pop(name)
         if tag not in tags:
-            raise n.error(f"property {name!r} must be given as {' or '.join('<' + t + '>' for t in tags)}")
+            raise n.error(
+                f"property {name!r} must be given as {' or '.join('<' + t + '>' for t in tags)}"
+            )
         return value
 
     def finish(self, supported: tuple[str, ...], ignored: tuple[str, ...] = ()) -> None:
@@ -302,7 +311,9 @@ def _props(node: _Node, object_tags: tuple[str, ...]) -> _Props:
         if c.tag in PROPERTY_TAGS:
             name = c.get("name")
             if name in values:
-                raise c.error(f"property {name!r} given twice (first on line {values[name][2].line})")
+                raise c.error(
+                    f"property {name!r} given twice (first on line {values[name][2].line})"
+                )
             values[name] = (c.tag, _prop_value(c), c)
         elif c.tag in object_tags or (c.tag == "ref" and "ref" in object_tags):
             objects.append(c)
@@ -396,11 +407,15 @@ class _Importer:
 
             close = difflib.get_close_matches(i, list(self.ids), n=1)
             hint = f"did you mean {close[0]!r}? " if close else ""
-            raise n.error(f"reference to undefined id {i!r}; {hint}defined ids: "
-                          f"{', '.join(sorted(self.ids)) or 'none'}")
+            raise n.error(
+                f"reference to undefined id {i!r}; {hint}defined ids: "
+                f"{', '.join(sorted(self.ids)) or 'none'}"
+            )
         target = self.ids[i]
         if target.tag not in kinds:
-            raise n.error(f"id {i!r} is a {target.desc()}; expected a reference to {' or '.join(kinds)}")
+            raise n.error(
+                f"id {i!r} is a {target.desc()}; expected a reference to {' or '.join(kinds)}"
+            )
         return target
 
     # -------------------------------------------------------------- bsdf
@@ -477,7 +492,7 @@ class _Importer:
         if typ in ("obj", "ply"):
             fn = p.take("filename", ("string",))
             if fn is None:
-                raise node.error("missing <string name=\"filename\" value=\"...\"/>")
+                raise node.error('missing <string name="filename" value="..."/>')
             fpath = _resolve(node, fn, self.exp.root_dir)
             if fpath.suffix.lower() != f".{typ}":
                 raise node.error(f"filename {fn!r} does not end in .{typ}")
@@ -521,15 +536,22 @@ class _Importer:
             mat_name = DEFAULT_MATERIAL
             self.materials.setdefault(DEFAULT_MATERIAL, Material("diffuse", (0.5, 0.5, 0.5)))
         name = node.attrib.get("id", default_name)
-        return Shape(name=name, vertices=np.ascontiguousarray(v, np.float32),
-                     faces=np.ascontiguousarray(f, np.int32), material=mat_name, emission=emission)
+        return Shape(
+            name=name,
+            vertices=np.ascontiguousarray(v, np.float32),
+            faces=np.ascontiguousarray(f, np.int32),
+            material=mat_name,
+            emission=emission,
+        )
 
     # -------------------------------------------------------------- sensor / integrator
     def sensor(self, node: _Node) -> tuple[Camera, int]:
         typ = node.get("type")
         _check_attrs(node, ("type", "id", "name"))
         if typ not in SENSOR_TYPES:
-            raise node.error(f"unsupported sensor type {typ!r}; supported: {', '.join(SENSOR_TYPES)}")
+            raise node.error(
+                f"unsupported sensor type {typ!r}; supported: {', '.join(SENSOR_TYPES)}"
+            )
         p = _props(node, ("film", "sampler"))
         fov = p.take("fov", ("float",))
         fov_axis = p.take("fov_axis", ("string",), "x")
@@ -538,8 +560,9 @@ class _Importer:
         near = p.take("near_clip", ("float",), 1e-2)
         far = p.take("far_clip", ("float",), 1e4)
         tw = p.take("to_world", ("transform",), np.eye(4))
-        p.finish(("fov", "fov_axis", "near_clip", "far_clip", "to_world"),
-                 ignored=("focus_distance",))
+        p.finish(
+            ("fov", "fov_axis", "near_clip", "far_clip", "to_world"), ignored=("focus_distance",)
+        )
         if not (0.0 < fov < 180.0):
             raise node.error(f"fov {fov}; expected 0 < fov < 180 degrees")
         from .description import FOV_AXES
@@ -547,7 +570,9 @@ class _Importer:
         if fov_axis not in FOV_AXES:
             raise node.error(f"fov_axis {fov_axis!r}; expected one of {', '.join(FOV_AXES)}")
         if not (0.0 < near < far):
-            raise node.error(f"near_clip {near} / far_clip {far}; expected 0 < near_clip < far_clip")
+            raise node.error(
+                f"near_clip {near} / far_clip {far}; expected 0 < near_clip < far_clip"
+            )
         width, height, spp = 768, 576, 4
         films = [o for o in p.objects if o.tag == "film"]
         samplers = [o for o in p.objects if o.tag == "sampler"]
@@ -558,9 +583,16 @@ class _Importer:
             width, height = self.film(films[0])
         if samplers:
             spp = self.sampler(samplers[0])
-        cam = Camera(type="perspective", to_world=np.asarray(tw, np.float64), fov=float(fov),
-                     fov_axis=fov_axis, width=width, height=height, near_clip=float(near),
-                     far_clip=float(far))
+        cam = Camera(
+            type="perspective",
+            to_world=np.asarray(tw, np.float64),
+            fov=float(fov),
+            fov_axis=fov_axis,
+            width=width,
+            height=height,
+            near_clip=float(near),
+            far_clip=float(far),
+        )
         return cam, spp
 
     def film(self, node: _Node) -> tuple[int, int]:
@@ -583,7 +615,9 @@ class _Importer:
     def sampler(self, node: _Node) -> int:
         _check_attrs(node, ("type", "id", "name"))
         if node.get("type") != "independent":
-            raise node.error(f"unsupported sampler type {node.attrib['type']!r}; supported: independent")
+            raise node.error(
+                f"unsupported sampler type {node.attrib['type']!r}; supported: independent"
+            )
         p = _props(node, ())
         spp = p.take("sample_count", ("integer",), 4)
         p.finish(("sample_count",), ignored=("seed",))
@@ -595,7 +629,9 @@ class _Importer:
         _check_attrs(node, ("type", "id", "name"))
         typ = node.get("type")
         if typ not in INTEGRATOR_TYPES:
-            raise node.error(f"unsupported integrator type {typ!r}; supported: {', '.join(INTEGRATOR_TYPES)}")
+            raise node.error(
+                f"unsupported integrator type {typ!r}; supported: {', '.join(INTEGRATOR_TYPES)}"
+            )
         p = _props(node, ())
         d = IntegratorSettings()
         md = p.take("max_depth", ("integer",), d.max_depth)
@@ -603,7 +639,9 @@ class _Importer:
         hide = p.take("hide_emitters", ("boolean",), False)
         p.finish(("max_depth", "rr_depth", "hide_emitters"))
         if md < 1:
-            raise node.error(f"max_depth {md}; jaxray needs a finite max_depth >= 1 (-1 = unbounded is not supported)")
+            raise node.error(
+                f"max_depth {md}; jaxray needs a finite max_depth >= 1 (-1 = unbounded is not supported)"
+            )
         if rr < 1:
             raise node.error(f"rr_depth {rr}; expected >= 1")
         if hide:
@@ -630,22 +668,30 @@ class _Importer:
                 elif typ == "area":
                     area_nodes.append(n)
                 else:
-                    raise n.error(f"unsupported emitter type {typ!r}; supported: {', '.join(EMITTER_TYPES)}")
+                    raise n.error(
+                        f"unsupported emitter type {typ!r}; supported: {', '.join(EMITTER_TYPES)}"
+                    )
             elif n.tag == "sensor":
                 if sensor_node is not None:
-                    raise n.error(f"only one sensor is supported (first at line {sensor_node.line})")
+                    raise n.error(
+                        f"only one sensor is supported (first at line {sensor_node.line})"
+                    )
                 sensor_node = n
                 camera, spp = self.sensor(n)
             elif n.tag == "integrator":
                 if integ_node is not None:
-                    raise n.error(f"only one integrator is supported (first at line {integ_node.line})")
+                    raise n.error(
+                        f"only one integrator is supported (first at line {integ_node.line})"
+                    )
                 integ_node = n
                 integ = self.integrator(n)
         for n in area_nodes:  # Mitsuba ignores an area emitter that no shape references
             if id(n) not in self.used_area:
-                log.warning("%s:%d: %s is not attached to any shape; ignored", n.file, n.line, n.desc())
+                log.warning(
+                    "%s:%d: %s is not attached to any shape; ignored", n.file, n.line, n.desc()
+                )
         if camera is None:
-            raise SceneError(f"{self.path}: no <sensor>; expected one <sensor type=\"perspective\">")
+            raise SceneError(f'{self.path}: no <sensor>; expected one <sensor type="perspective">')
         names: set[str] = set()
         unique = []
         for s in shapes:
@@ -653,10 +699,18 @@ class _Importer:
             while name in names:
                 name, k = f"{s.name}.{k}", k + 1
             names.add(name)
-            unique.append(s if name == s.name else Shape(name, s.vertices, s.faces, s.material, s.emission))
-        scene = Scene(shapes=tuple(unique), materials=dict(self.materials), camera=camera,
-                      point_lights=tuple(lights), integrator=integ or IntegratorSettings(),
-                      spp=int(spp or 4), source=str(self.path))
+            unique.append(
+                s if name == s.name else Shape(name, s.vertices, s.faces, s.material, s.emission)
+            )
+        scene = Scene(
+            shapes=tuple(unique),
+            materials=dict(self.materials),
+            camera=camera,
+            point_lights=tuple(lights),
+            integrator=integ or IntegratorSettings(),
+            spp=int(spp or 4),
+            source=str(self.path),
+        )
         return scene.validate()
 
 

@@ -123,22 +123,23 @@ def sphere(center=(0.0, 0.0, 0.0), radius: float = 1.0, subdivisions: int = 3):
     faces = f
     for _ in range(int(subdivisions)):
         cache: dict[tuple[int, int], int] = {}
-
-        def mid(i: int, j: int) -> int:
-            key = (min(i, j), max(i, j))
-            if key not in cache:
-                p = verts[i] + verts[j]
-                verts.append(p / np.linalg.norm(p))
-                cache[key] = len(verts) - 1
-            return cache[key]
-
         new = []
         for a, b, c in faces:
-            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            ab, bc, ca = (_midpoint(verts, cache, i, j) for i, j in ((a, b), (b, c), (c, a)))
             new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
         faces = new
     vv = np.asarray(verts) * float(radius) + np.asarray(center, np.float64)
     return vv.astype(np.float32), np.asarray(faces, np.int32)
+
+
+def _midpoint(verts: list, cache: dict, i: int, j: int) -> int:
+    """Index of the (cached) unit-sphere midpoint of edge (i, j), appended to ``verts`` if new."""
+    key = (min(i, j), max(i, j))
+    if key not in cache:
+        p = verts[i] + verts[j]
+        verts.append(p / np.linalg.norm(p))
+        cache[key] = len(verts) - 1
+    return cache[key]
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

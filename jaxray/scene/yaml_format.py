@@ -83,7 +83,9 @@ def _construct_mapping(loader: _Loader, node: yaml.MappingNode) -> _Map:
             )
         if key in m:
             raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r} (first on line {m.key_lines[key]})",
+                None,
+                None,
+                f"duplicate key {key!r} (first on line {m.key_lines[key]})",
                 k_node.start_mark,
             )
         m[key] = loader.construct_object(v_node, deep=True)
@@ -111,7 +113,7 @@ def read_yaml(path: Path) -> Any:
     except (OSError, UnicodeDecodeError) as e:
         raise SceneError(f"{path}: cannot read scene file: {e}") from None
     try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 (safe loader subclass)
+        return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
         line = f":{mark.line + 1}" if mark is not None else ""
@@ -131,11 +133,11 @@ class _At:
     def __init__(self, file: str, path: str = "", line: int | None = None):
         self.file, self.path, self.line = file, path, line
 
-    def key(self, parent: Any, k: str) -> "_At":
+    def key(self, parent: Any, k: str) -> _At:
         line = getattr(parent, "key_lines", {}).get(k, getattr(parent, "line", None))
         return _At(self.file, f"{self.path}.{k}" if self.path else k, line or self.line)
 
-    def index(self, parent: Any, i: int) -> "_At":
+    def index(self, parent: Any, i: int) -> _At:
         lines = getattr(parent, "item_lines", None)
         line = lines[i] if lines and i < len(lines) else getattr(parent, "line", None)
         return _At(self.file, f"{self.path}[{i}]", line or self.line)
@@ -225,12 +227,15 @@ def _str(x: Any, at: _At) -> str:
 def _choice(x: Any, options, at: _At) -> str:
     s = _str(x, at)
     if s not in options:
-        raise at.error(f"{s!r} is not supported; {_suggest(s, options)}expected one of {', '.join(options)}")
+        raise at.error(
+            f"{s!r} is not supported; {_suggest(s, options)}expected one of {', '.join(options)}"
+        )
     return s
 
 
-def _vec3(x: Any, at: _At, *, lo: float | None = None, hi: float | None = None,
-          allow_scalar: bool = False) -> tuple[float, float, float]:
+def _vec3(
+    x: Any, at: _At, *, lo: float | None = None, hi: float | None = None, allow_scalar: bool = False
+) -> tuple[float, float, float]:
     if allow_scalar and _is_num(x):
         x = [x, x, x]
     if not (isinstance(x, (list, tuple)) and len(x) == 3 and all(_is_num(c) for c in x)):
@@ -260,19 +265,23 @@ def _parse_transform(x: Any, at: _At) -> np.ndarray:
     if isinstance(x, Mapping):
         x = [x]
     if not isinstance(x, list):
-        raise at.error(f"expected a list of transforms ({', '.join(TRANSFORM_OPS)}), got {_show(x)}")
+        raise at.error(
+            f"expected a list of transforms ({', '.join(TRANSFORM_OPS)}), got {_show(x)}"
+        )
     mats = []
     for i, item in enumerate(x):
         a = at.index(x, i)
-        item = _mapping(item, a, f"a one-key mapping such as {{translate: [x, y, z]}}")
+        item = _mapping(item, a, "a one-key mapping such as {translate: [x, y, z]}")
         if len(item) != 1:
             raise a.error(
                 f"has keys {list(item)}; expected exactly one of {', '.join(TRANSFORM_OPS)} per list item"
             )
-        (op, val), = item.items()
+        ((op, val),) = item.items()
         if op not in TRANSFORM_OPS:
-            raise a.error(f"unknown transform {op!r}; {_suggest(op, TRANSFORM_OPS)}expected one of "
-                          f"{', '.join(TRANSFORM_OPS)}")
+            raise a.error(
+                f"unknown transform {op!r}; {_suggest(op, TRANSFORM_OPS)}expected one of "
+                f"{', '.join(TRANSFORM_OPS)}"
+            )
         b = a.key(item, op)
         if op == "translate":
             mats.append(shp.translate(_vec3(val, b)))
@@ -292,8 +301,10 @@ def _parse_transform(x: Any, at: _At) -> np.ndarray:
             m = np.asarray(_plain(val), dtype=object)
             ok = m.shape in ((4, 4), (16,), (3, 3), (9,)) and all(_is_num(c) for c in m.ravel())
             if not ok:
-                raise b.error(f"expected a 4x4 matrix (4 rows of 4 numbers, or 16 numbers, row-major), "
-                              f"got {_show(val)}")
+                raise b.error(
+                    f"expected a 4x4 matrix (4 rows of 4 numbers, or 16 numbers, row-major), "
+                    f"got {_show(val)}"
+                )
             m = m.astype(np.float64)
             if m.size == 9:
                 m4 = np.eye(4)
@@ -333,7 +344,9 @@ def _material(d: Any, at: _At) -> Material:
             f"unknown material type {_show(typ)}; {_suggest(typ, MATERIAL_TYPES)}"
             f"expected one of {', '.join(MATERIAL_TYPES)}"
         )
-    refl = _vec3(d.get("reflectance", 0.5), at.key(d, "reflectance"), lo=0.0, hi=1.0, allow_scalar=True)
+    refl = _vec3(
+        d.get("reflectance", 0.5), at.key(d, "reflectance"), lo=0.0, hi=1.0, allow_scalar=True
+    )
     two = _bool(d.get("two_sided", False), at.key(d, "two_sided"))
     return Material(type=typ, reflectance=refl, two_sided=two)
 
@@ -350,7 +363,7 @@ def _resolve_file(s: str, at: _At, base_dir: Path, data_dir) -> Path:
     if s.startswith(DATA_PREFIX):
         from ..data import data_path
 
-        rel = s[len(DATA_PREFIX):].lstrip("/")
+        rel = s[len(DATA_PREFIX) :].lstrip("/")
         try:
             return data_path(rel, data_dir_override=data_dir)
         except SceneError as e:
@@ -382,8 +395,9 @@ def _shape(d: Any, at: _At, i: int, materials: dict, base_dir: Path, data_dir, n
             for k in ("vertices", "faces"):
                 if k not in d:
                     raise at.error(f"inline mesh is missing {k!r}")
-            mesh = validate_mesh(_plain(d["vertices"]), _plain(d["faces"]),
-                                 where=at.prefix(), repair=repair)
+            mesh = validate_mesh(
+                _plain(d["vertices"]), _plain(d["faces"]), where=at.prefix(), repair=repair
+            )
             default_name = f"mesh{i}"
         v, f = mesh.vertices, mesh.faces
     elif typ == "rectangle":
@@ -426,14 +440,21 @@ def _shape(d: Any, at: _At, i: int, materials: dict, base_dir: Path, data_dir, n
     name = _str(d["name"], at.key(d, "name")) if "name" in d else default_name
     if name in names:
         if "name" in d:
-            raise at.key(d, "name").error(f"shape name {name!r} is used twice; expected unique names")
+            raise at.key(d, "name").error(
+                f"shape name {name!r} is used twice; expected unique names"
+            )
         k = 1
         while f"{name}.{k}" in names:
             k += 1
         name = f"{name}.{k}"
     names.add(name)
-    return Shape(name=name, vertices=np.ascontiguousarray(v, np.float32),
-                 faces=np.ascontiguousarray(f, np.int32), material=mat_name, emission=emission)
+    return Shape(
+        name=name,
+        vertices=np.ascontiguousarray(v, np.float32),
+        faces=np.ascontiguousarray(f, np.int32),
+        material=mat_name,
+        emission=emission,
+    )
 
 
 def _camera(d: Any, at: _At) -> Camera:
@@ -450,17 +471,22 @@ def _camera(d: Any, at: _At) -> Camera:
         to_world = parse_transform(d["to_world"], at.key(d, "to_world"))
     else:
         raise at.error("missing the camera placement: give origin and target (and up), or to_world")
-    kw: dict[str, Any] = dict(type=typ, to_world=to_world)
+    kw: dict[str, Any] = {"type": typ, "to_world": to_world}
     kw["width"] = _int(d.get("width", Camera.width), at.key(d, "width"), lo=1)
     kw["height"] = _int(d.get("height", Camera.height), at.key(d, "height"), lo=1)
-    kw["near_clip"] = _num(d.get("near_clip", Camera.near_clip), at.key(d, "near_clip"),
-                           lo=0.0, lo_open=True)
-    kw["far_clip"] = _num(d.get("far_clip", Camera.far_clip), at.key(d, "far_clip"),
-                          lo=kw["near_clip"], lo_open=True)
+    kw["near_clip"] = _num(
+        d.get("near_clip", Camera.near_clip), at.key(d, "near_clip"), lo=0.0, lo_open=True
+    )
+    kw["far_clip"] = _num(
+        d.get("far_clip", Camera.far_clip), at.key(d, "far_clip"), lo=kw["near_clip"], lo_open=True
+    )
     if typ == "perspective":
-        kw["fov"] = _num(d.get("fov", Camera.fov), at.key(d, "fov"), lo=0.0, hi=180.0,
-                         lo_open=True, hi_open=True)
-        kw["fov_axis"] = _choice(d.get("fov_axis", Camera.fov_axis), FOV_AXES, at.key(d, "fov_axis"))
+        kw["fov"] = _num(
+            d.get("fov", Camera.fov), at.key(d, "fov"), lo=0.0, hi=180.0, lo_open=True, hi_open=True
+        )
+        kw["fov_axis"] = _choice(
+            d.get("fov_axis", Camera.fov_axis), FOV_AXES, at.key(d, "fov_axis")
+        )
     else:
         kw["scale"] = _num(d.get("scale", Camera.scale), at.key(d, "scale"), lo=0.0, lo_open=True)
     return Camera(**kw)
@@ -474,7 +500,9 @@ def _integrator(d: Any, at: _At) -> IntegratorSettings:
         type=_choice(d.get("type", dflt.type), INTEGRATOR_TYPES, at.key(d, "type")),
         max_depth=_int(d.get("max_depth", dflt.max_depth), at.key(d, "max_depth"), lo=1),
         rr_depth=_int(d.get("rr_depth", dflt.rr_depth), at.key(d, "rr_depth"), lo=1),
-        spp_per_pass=_int(d.get("spp_per_pass", dflt.spp_per_pass), at.key(d, "spp_per_pass"), lo=1),
+        spp_per_pass=_int(
+            d.get("spp_per_pass", dflt.spp_per_pass), at.key(d, "spp_per_pass"), lo=1
+        ),
     )
 
 
@@ -506,7 +534,9 @@ def parse_scene_dict(
     """Build and validate a :class:`Scene` from the YAML structure (already parsed)."""
     root = _At(source, "", getattr(data, "line", None))
     if data is None:
-        raise root.error("scene file is empty; expected a mapping with camera, materials and shapes")
+        raise root.error(
+            "scene file is empty; expected a mapping with camera, materials and shapes"
+        )
     data = _mapping(data, root, "a mapping at the top level (camera:, materials:, shapes:, ...)")
     _check_keys(data, _TOP_KEYS, root, required=("camera", "shapes"))
     base = Path(base_dir) if base_dir is not None else Path.cwd()
@@ -516,7 +546,9 @@ def parse_scene_dict(
 
     materials: dict[str, Material] = {}
     mat_at = root.key(data, "materials")
-    mats = _mapping(data.get("materials", {}) or {}, mat_at, "a mapping of material name to material")
+    mats = _mapping(
+        data.get("materials", {}) or {}, mat_at, "a mapping of material name to material"
+    )
     for name, m in mats.items():
         if not isinstance(name, str):
             raise mat_at.key(mats, name).error(f"material name {name!r} is not a string")
@@ -544,11 +576,21 @@ def parse_scene_dict(
     )
     spp = _int(data.get("spp", 64), root.key(data, "spp"))
     if spp <= 0:
-        raise root.key(data, "spp").error(f"is {spp}; expected a positive number of samples per pixel")
+        raise root.key(data, "spp").error(
+            f"is {spp}; expected a positive number of samples per pixel"
+        )
     accel = _choice(data.get("accel", "bvh"), ACCEL_KINDS, root.key(data, "accel"))
 
-    scene = Scene(shapes=shapes, materials=materials, camera=camera, point_lights=lights,
-                  integrator=integrator, accel=accel, spp=spp, source=source)
+    scene = Scene(
+        shapes=shapes,
+        materials=materials,
+        camera=camera,
+        point_lights=lights,
+        integrator=integrator,
+        accel=accel,
+        spp=spp,
+        source=source,
+    )
     return scene.validate()
 
 
