@@ -59,6 +59,7 @@ def test_bad_yaml_raises_scene_error(path: Path):
         ("two_corner_face.obj", "face with 2 corners"),
         ("bad_number.obj", ":2: vertex line"),
         ("garbage.obj", "not a text OBJ file"),
+        ("readme_text.obj", ":1: unsupported OBJ statement 'This'"),
         ("garbage.ply", "not a PLY file"),
         ("truncated.ply", "cannot read as PLY mesh"),
         ("quad.ply", "non-triangle faces"),

@@ -25,6 +25,28 @@ from .._errors import SceneError
 log = logging.getLogger("jaxray.scene")
 
 MESH_FORMATS = (".obj", ".ply", ".stl", ".off")
+#: OBJ statements that carry nothing jaxray uses (Mitsuba ignores them too).
+_OBJ_IGNORED = (
+    "vt",
+    "vn",
+    "vp",
+    "o",
+    "g",
+    "s",
+    "usemtl",
+    "mtllib",
+    "l",
+    "p",
+    "lod",
+    "bevel",
+    "c_interp",
+    "d_interp",
+    "shadow_obj",
+    "trace_obj",
+    "usemap",
+    "maplib",
+    "mg",
+)
 
 
 @dataclass(frozen=True)
@@ -115,15 +137,17 @@ def validate_mesh(vertices, faces, *, where: str, repair: bool = False) -> MeshD
 # ---------------------------------------------------------------------------------------- OBJ
 def _read_obj(path: Path, ctx: str) -> tuple[np.ndarray, np.ndarray]:
     try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise SceneError(
-            f"{ctx}{path}: not a text OBJ file (byte {e.start} is not UTF-8); expected OBJ text"
-        ) from None
+        raw_bytes = path.read_bytes()
     except OSError as e:
         raise SceneError(f"{ctx}{path}: cannot read mesh file: {e.strerror}") from None
-    if "\x00" in text:
-        raise SceneError(f"{ctx}{path}: contains NUL bytes; expected OBJ text")
+    if b"\x00" in raw_bytes:
+        raise SceneError(
+            f"{ctx}{path}: not a text OBJ file (it contains NUL bytes); expected OBJ text"
+        )
+    try:
+        text = raw_bytes.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw_bytes.decode("latin-1")  # e.g. accented comments; statements are ASCII anyway
     verts: list[tuple[float, float, float]] = []
     faces: list[tuple[int, int, int]] = []
     for lineno, raw in enumerate(text.splitlines(), 1):
@@ -172,12 +196,13 @@ def _read_obj(path: Path, ctx: str) -> tuple[np.ndarray, np.ndarray]:
                     "at least 3 (triangles, or polygons split as fans)"
                 )
             faces += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]
-        elif key in ("vt", "vn", "vp", "o", "g", "s", "usemtl", "mtllib", "l", "p"):
-            continue  # texture coords, normals, groups, materials: not used by jaxray
+        elif key in _OBJ_IGNORED:
+            continue  # texture coords, normals, groups, materials, display hints: not used
         else:
             raise SceneError(
-                f"{ctx}{path}:{lineno}: unknown OBJ statement {key!r}; expected v, f, vt, vn, o, g, "
-                "s, usemtl, mtllib, l or p (is this an OBJ file?)"
+                f"{ctx}{path}:{lineno}: unsupported OBJ statement {key!r}; expected v and f "
+                f"(ignored: {', '.join(_OBJ_IGNORED)}); free-form geometry is not supported "
+                "(is this an OBJ file?)"
             )
     if not faces:
         raise SceneError(
