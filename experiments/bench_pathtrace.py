@@ -1,0 +1,115 @@
+"""Path tracing the Mitsuba Cornell box: jaxray against Mitsuba 3 (llvm_ad_rgb), one run.
+
+Measures samples/s of both renderers on the same scene (``cornell/mitsuba3_cbox/cbox-rgb.xml``,
+256x256, max depth 6, both cores each), jaxray's compile time, and accuracy: the PSNR of each
+renderer at 64/256/1024 spp against a Mitsuba reference at 16,384 spp (cached under
+``--cache``), so an unbiased jaxray shows the same PSNR as Mitsuba at equal spp.
+
+    python experiments/bench_pathtrace.py --out results/pathtrace.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jaxray
+from jaxray.data import data_path
+from jaxray.io import read_image, write_image, write_json
+from jaxray.metrics import psnr, relmse
+
+from _peers import import_mitsuba
+
+
+def mitsuba_render(mi, xml: Path, res: int, spp: int, max_depth: int, seed: int = 0):
+    scene = mi.load_file(str(xml), res=res, spp=spp, max_depth=max_depth)
+    mi.render(scene, spp=spp, seed=seed + 1000).numpy()  # warm-up: traces and compiles the kernel
+    t0 = time.perf_counter()
+    img = mi.render(scene, spp=spp, seed=seed).numpy()
+    elapsed = time.perf_counter() - t0
+    return np.asarray(img[..., :3], np.float32), elapsed
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("results/pathtrace.json"))
+    ap.add_argument("--cache", type=Path, default=Path("results/cache"))
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--max-depth", type=int, default=6)
+    ap.add_argument("--spp", type=int, nargs="+", default=[64, 256, 1024])
+    ap.add_argument("--ref-spp", type=int, default=16384)
+    ap.add_argument("--speed-spp", type=int, default=64)
+    args = ap.parse_args(argv)
+
+    xml = data_path("cornell", "mitsuba3_cbox", "cbox-rgb.xml")
+    if not xml.exists():
+        print(f"needs {xml} (set JAXRAY_DATA)", file=sys.stderr)
+        return 2
+    mi = import_mitsuba()
+
+    ref_file = args.cache / f"cbox_rgb_{args.res}_d{args.max_depth}_mitsuba_{args.ref_spp}spp.exr"
+    if ref_file.exists():
+        reference = read_image(ref_file)
+    else:
+        print(f"rendering the Mitsuba reference at {args.ref_spp} spp ...", flush=True)
+        reference, _ = mitsuba_render(mi, xml, args.res, args.ref_spp, args.max_depth, seed=7)
+        write_image(ref_file, reference)
+
+    scene = jaxray.load_scene(xml)
+    scene = scene.replace(
+        camera=dataclasses.replace(scene.camera, width=args.res, height=args.res),
+        integrator=dataclasses.replace(scene.integrator, max_depth=args.max_depth),
+    )
+
+    rows = []
+    for spp in sorted(set(args.spp) | {args.speed_spp}):
+        mi_img, mi_s = mitsuba_render(mi, xml, args.res, spp, args.max_depth, seed=spp)
+        jr = jaxray.render(scene, spp=spp, seed=spp, progress=False)
+        row = {
+            "spp": spp,
+            "mitsuba_s": mi_s,
+            "mitsuba_samples_per_s": args.res**2 * spp / mi_s,
+            "jaxray_s": jr.stats["time_s"],
+            "jaxray_compile_s": jr.stats["compile_s"],
+            "jaxray_samples_per_s": jr.stats["samples_per_s"],
+            "mitsuba_psnr": psnr(mi_img, reference),
+            "jaxray_psnr": psnr(jr.image, reference),
+            "mitsuba_relmse": relmse(mi_img, reference),
+            "jaxray_relmse": relmse(jr.image, reference),
+            "jaxray_nonfinite": jr.stats["nonfinite_samples"],
+        }
+        row["speed_ratio"] = row["jaxray_samples_per_s"] / row["mitsuba_samples_per_s"]
+        row["psnr_gap_db"] = row["jaxray_psnr"] - row["mitsuba_psnr"]
+        rows.append(row)
+        print(
+            f"spp {spp:5d}: jaxray {row['jaxray_samples_per_s'] / 1e6:6.3f} Ms/s "
+            f"(compile {row['jaxray_compile_s']:.1f} s)  mitsuba "
+            f"{row['mitsuba_samples_per_s'] / 1e6:6.3f} Ms/s  ratio {row['speed_ratio']:.3f}  "
+            f"PSNR jaxray {row['jaxray_psnr']:.2f} mitsuba {row['mitsuba_psnr']:.2f} dB",
+            flush=True,
+        )
+    write_json(
+        args.out,
+        {
+            "benchmark": "path tracing cbox-rgb.xml",
+            "resolution": args.res,
+            "max_depth": args.max_depth,
+            "reference": {"renderer": "mitsuba llvm_ad_rgb", "spp": args.ref_spp},
+            "machine": {"cpu_count": os.cpu_count()},
+            "versions": {"jaxray": jaxray.__version__, "mitsuba": mi.__version__},
+            "jaxray_devices": len(__import__("jax").devices()),
+            "rows": rows,
+        },
+    )
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
