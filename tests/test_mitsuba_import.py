@@ -38,6 +38,7 @@ def cbox_xml() -> Path:
 
 
 # ------------------------------------------------------------------------------ cbox-rgb.xml
+@pytest.mark.data
 def test_cbox_fields_match_the_xml_files(cbox_xml):
     scene = load_scene(cbox_xml)
     folder = cbox_xml.parent
@@ -82,6 +83,7 @@ def test_cbox_fields_match_the_xml_files(cbox_xml):
         (343, 227), (343, 332), (213, 332), (213, 227)}  # fmt: skip
 
 
+@pytest.mark.data
 def test_variables_override_defaults(cbox_xml):
     s = load_scene(cbox_xml, variables={"spp": 16, "res": 32, "max_depth": 3})
     assert (s.spp, s.camera.width, s.camera.height, s.integrator.max_depth) == (16, 32, 32, 3)
@@ -89,6 +91,8 @@ def test_variables_override_defaults(cbox_xml):
         load_scene(cbox_xml, variables={"sp": 16})
 
 
+@pytest.mark.data
+@pytest.mark.mitsuba
 def test_cbox_matches_mitsuba_itself(cbox_xml):
     mi = pytest.importorskip("mitsuba", reason="mitsuba not installed (pip install -e '.[peers]')")
     mi.set_variant("scalar_rgb")

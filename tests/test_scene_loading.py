@@ -115,6 +115,7 @@ def test_builtin_cornell_box_values():
             assert facing.all(), s.name
 
 
+@pytest.mark.data
 def test_builtin_equals_mitsuba_xml_import():
     xml = jdata.require_data(*CBOX, "cbox-rgb.xml")
     imported = load_scene(xml, variables={"spp": 64})
@@ -131,6 +132,7 @@ def test_yaml_cornell_box_equals_builtin():
         np.testing.assert_array_equal(a.faces, b.faces)
 
 
+@pytest.mark.data
 def test_bunny_in_box():
     jdata.require_data("stanford", "bunny_bun_zipper.ply")
     jdata.require_data(*CBOX, "meshes", "cbox_floor.obj")
@@ -330,6 +332,7 @@ def test_obj_fans_negative_indices_and_nothing_merged(tmp_path):
     assert m.faces.dtype == np.int32
 
 
+@pytest.mark.data
 def test_obj_matches_trimesh_on_cbox_meshes():
     trimesh = pytest.importorskip("trimesh")
     folder = jdata.require_data(*CBOX, "meshes")
@@ -382,6 +385,7 @@ def test_data_dir_resolution(monkeypatch, tmp_path):
         jdata.data_path("x")
 
 
+@pytest.mark.data
 def test_docs_example_loads(tmp_path):
     jdata.require_data("stanford", "bunny_bun_zipper.ply")
     text = (REPO / "docs" / "scene-format.md").read_text()
