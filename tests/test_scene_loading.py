@@ -400,3 +400,22 @@ def test_docs_example_loads(tmp_path):
     lamp = s.shapes[0]
     assert (shp.face_normals(lamp.vertices, lamp.faces)[:, 1] < 0).all()  # faces down, as commented
     assert s.materials["paper"].two_sided and len(s.point_lights) == 1
+
+
+def test_yaml_anchors_and_merge_keys(tmp_path):
+    p = tmp_path / "merge.yaml"
+    p.write_text(
+        "camera: {origin: [0, 0, -5], target: [0, 0, 0]}\n"
+        "materials:\n"
+        "  white: &w {type: diffuse, reflectance: 0.5}\n"
+        "  grey: {<<: *w, reflectance: 0.25}\n"  # an explicit key overrides a merged one
+        "shapes:\n"
+        "  - &lamp {type: rectangle, material: white, emitter: {radiance: 1}}\n"
+        "  - {<<: *lamp, name: second, material: grey}\n"
+    )
+    s = load_scene(p)
+    assert s.materials["grey"].reflectance == (0.25,) * 3
+    assert [(x.name, x.material, x.emission) for x in s.shapes] == [
+        ("rectangle0", "white", (1.0, 1.0, 1.0)),
+        ("second", "grey", (1.0, 1.0, 1.0)),
+    ]

@@ -71,23 +71,29 @@ class _Loader(yaml.SafeLoader):
 
 
 def _construct_mapping(loader: _Loader, node: yaml.MappingNode) -> _Map:
-    loader.flatten_mapping(node)
     m = _Map()
     m.line = node.start_mark.line + 1
     m.key_lines = {}
-    for k_node, v_node in node.value:
+    explicit: dict = {}  # keys written in this mapping (not merged in with <<): no duplicates
+    for k_node, _ in node.value:
+        if k_node.tag == "tag:yaml.org,2002:merge":
+            continue
         key = loader.construct_object(k_node, deep=True)
         if not isinstance(key, (str, int, float, bool)) or key is None:
             raise yaml.constructor.ConstructorError(
                 None, None, f"mapping key {key!r} is not a plain scalar", k_node.start_mark
             )
-        if key in m:
+        if key in explicit:
             raise yaml.constructor.ConstructorError(
                 None,
                 None,
-                f"duplicate key {key!r} (first on line {m.key_lines[key]})",
+                f"duplicate key {key!r} (first on line {explicit[key]})",
                 k_node.start_mark,
             )
+        explicit[key] = k_node.start_mark.line + 1
+    loader.flatten_mapping(node)  # merged pairs first, explicit ones after (they win)
+    for k_node, v_node in node.value:
+        key = loader.construct_object(k_node, deep=True)
         m[key] = loader.construct_object(v_node, deep=True)
         m.key_lines[key] = k_node.start_mark.line + 1
     return m
