@@ -19,6 +19,7 @@ from ._errors import SceneError
 
 ENV_VAR = "JAXRAY_DATA"
 _REPO = Path(__file__).resolve().parent.parent
+DEFAULT_DATA_DIR = _REPO.parent / "shared" / "data"
 
 
 def data_dir() -> Path | None:
@@ -26,7 +27,7 @@ def data_dir() -> Path | None:
     env = os.environ.get(ENV_VAR)
     if env:
         return Path(env).expanduser()
-    for candidate in (_REPO.parent / "shared" / "data", Path.cwd().parent / "shared" / "data"):
+    for candidate in (DEFAULT_DATA_DIR, Path.cwd().parent / "shared" / "data"):
         if candidate.is_dir():
             return candidate
     return None
@@ -38,21 +39,28 @@ def has_data(*parts: str) -> bool:
     return root is not None and root.joinpath(*parts).exists()
 
 
-def data_path(*parts: str, data_dir_override: str | os.PathLike | None = None) -> Path:
-    """``<data folder>/<parts...>``; raise :class:`SceneError` when there is no data folder.
+def data_path(*parts: str) -> Path:
+    """``<data folder>/<parts...>`` (not checked: test ``.exists()``, or use :func:`require_data`).
 
-    The path itself is not checked for existence (the mesh loader reports a missing file with the
-    file name and the field that named it).
+    Without any data folder this points into the default location ``<repo>/../shared/data``, so a
+    caller's existence check fails cleanly instead of raising.
     """
-    root = Path(data_dir_override) if data_dir_override is not None else data_dir()
+    root = data_dir()
+    return (root if root is not None else DEFAULT_DATA_DIR).joinpath(*parts)
+
+
+def data_root(override: str | os.PathLike | None = None) -> Path:
+    """The data folder (``override`` if given), checked: raise :class:`SceneError` if there is none."""
+    root = Path(override).expanduser() if override is not None else data_dir()
     if root is None:
         raise SceneError(
-            f"no data folder: set ${ENV_VAR} or create {_REPO.parent / 'shared' / 'data'} "
-            f"(needed for {'/'.join(parts) or 'the data folder'})"
+            f"no data folder: set ${ENV_VAR} or create {DEFAULT_DATA_DIR} "
+            "(needed to resolve a 'data:' path)"
         )
     if not root.is_dir():
-        raise SceneError(f"data folder {root} (from ${ENV_VAR}) does not exist or is not a folder")
-    return root.joinpath(*parts)
+        src = "data_dir=" if override is not None else f"${ENV_VAR}"
+        raise SceneError(f"data folder {root} (from {src}) does not exist or is not a folder")
+    return root
 
 
 def require_data(*parts: str) -> Path:

@@ -380,9 +380,12 @@ def test_data_dir_resolution(monkeypatch, tmp_path):
     default = REPO.parent / "shared" / "data"
     if default.is_dir():
         assert jdata.data_dir() == default
-    with pytest.raises(SceneError, match="no data folder|does not exist"):
-        monkeypatch.setattr(jdata, "data_dir", lambda: None)
-        jdata.data_path("x")
+    monkeypatch.setattr(jdata, "data_dir", lambda: None)
+    assert jdata.data_path("x") == jdata.DEFAULT_DATA_DIR / "x"  # unchecked: callers test .exists()
+    with pytest.raises(SceneError, match="no data folder: set \\$JAXRAY_DATA"):
+        jdata.data_root()
+    with pytest.raises(SceneError, match="from data_dir="):
+        jdata.data_root(tmp_path / "nope")
 
 
 @pytest.mark.data

@@ -367,11 +367,11 @@ def _emitter(d: Any, at: _At) -> tuple[float, float, float]:
 
 def _resolve_file(s: str, at: _At, base_dir: Path, data_dir) -> Path:
     if s.startswith(DATA_PREFIX):
-        from ..data import data_path
+        from ..data import data_root
 
         rel = s[len(DATA_PREFIX) :].lstrip("/")
         try:
-            return data_path(rel, data_dir_override=data_dir)
+            return data_root(data_dir) / rel
         except SceneError as e:
             raise at.error(str(e)) from None
     p = Path(os.path.expanduser(s))
