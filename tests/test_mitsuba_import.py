@@ -397,3 +397,58 @@ def test_mesh_errors_carry_the_xml_location(tmp_path):
     msg = str(info.value)
     assert msg.startswith(f'{p}:7: <shape type="obj">: '), msg
     assert "bad.obj:3: face index 3 refers to vertex 3, but only 2 vertices" in msg
+
+
+def test_mutated_scenes_raise_only_scene_error(tmp_path):
+    """Deterministic random corruption of attribute values and tag names of a scene using every
+    supported feature: the importer either loads it or raises SceneError, never anything else."""
+    import random
+    import re
+
+    write(tmp_path, "meshes/tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    write(
+        tmp_path,
+        "frag/mats.xml",
+        """
+        <scene version="3.0.0"><default name="albedo" value="0.25"/>
+        <bsdf type="twosided" id="two"><bsdf type="diffuse"><rgb name="reflectance" value="$albedo"/></bsdf></bsdf>
+        </scene>""",
+    )
+    good = textwrap.dedent("""
+        <scene version="3.0.0">
+        <default name="spp" value="8"/>
+        <include filename="frag/mats.xml"/>
+        <integrator type="path"><integer name="max_depth" value="4"/><integer name="rr_depth" value="2"/></integrator>
+        <sensor type="perspective"><float name="fov" value="45"/><string name="fov_axis" value="smaller"/>
+        <transform name="to_world"><lookat origin="0,0,-5" target="0,0,0" up="0,1,0"/></transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="4"/><rfilter type="box"/></film>
+        </sensor>
+        <shape type="obj" id="tri"><string name="filename" value="meshes/tri.obj"/><ref id="two"/></shape>
+        <shape type="rectangle" id="lamp"><transform name="to_world"><scale value="2"/><rotate x="1" angle="90"/>
+        <translate x="1" y="2" z="3"/><matrix value="1 0 0 5 0 1 0 0 0 0 1 0 0 0 0 1"/></transform>
+        <emitter type="area"><rgb name="radiance" value="1, 2, 3"/></emitter></shape>
+        <shape type="sphere"><point name="center" x="0" y="1" z="0"/><float name="radius" value="0.5"/>
+        <boolean name="flip_normals" value="true"/><ref id="glow"/></shape>
+        <emitter type="area" id="glow"><float name="radiance" value="4"/></emitter>
+        <emitter type="point"><point name="position" value="0, 3, 0"/><rgb name="intensity" value="5"/></emitter>
+        </scene>""").strip()
+    p = tmp_path / "s.xml"
+    p.write_text(good)
+    assert load_scene(p).num_triangles == 1 + 2 + 1280
+    spans = [m.span(1) for m in re.finditer(r'="([^"]*)"', good)]
+    spans += [m.span(1) for m in re.finditer(r"<(\w+)", good)]
+    junk = ["", "abc", "-1", "0", "1e400", "nan", "$nope", "1,2", "1 2 3 4", "true", "$spp",
+            "two", "glow", "bsdf", "shape", "ref", "float", "emitter", "rgb"]  # fmt: skip
+    rng = random.Random(0)
+    outcomes = {"loaded": 0, "error": 0}
+    for _ in range(400):
+        a, b = rng.choice(spans)
+        p.write_text(good[:a] + rng.choice(junk) + good[b:])
+        try:
+            load_scene(p)
+            outcomes["loaded"] += 1
+        except SceneError as e:
+            assert str(e).startswith(str(tmp_path)), str(e)
+            outcomes["error"] += 1
+    assert outcomes["error"] > 200 and outcomes["loaded"] > 10

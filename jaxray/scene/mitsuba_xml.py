@@ -218,7 +218,10 @@ def _xyz(node: _Node, default: float, what: str) -> tuple[float, float, float]:
         return tuple(vals)  # type: ignore[return-value]
     out = []
     for k in ("x", "y", "z"):
-        out.append(_numbers(node, node.attrib[k], k)[0] if k in node.attrib else default)
+        vals = _numbers(node, node.attrib[k], k) if k in node.attrib else [default]
+        if len(vals) != 1:
+            raise node.error(f"{k}={node.attrib[k]!r}; expected one number")
+        out.append(vals[0])
     return tuple(out)  # type: ignore[return-value]
 
 
