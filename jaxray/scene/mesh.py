@@ -72,10 +72,13 @@ def load_mesh(
         raise SceneError(
             f"{ctx}mesh file {path} has extension {ext or '(none)'!r}; expected one of {MESH_FORMATS}"
         )
-    if ext == ".obj":
-        vertices, faces = _read_obj(path, ctx)
-    else:
-        vertices, faces = _read_trimesh(path, ext, ctx)
+    try:
+        if ext == ".obj":
+            vertices, faces = _read_obj(path, ctx)
+        else:
+            vertices, faces = _read_trimesh(path, ext, ctx)
+    except OSError as e:  # permissions, I/O errors
+        raise SceneError(f"{ctx}{path}: cannot read mesh file: {e.strerror or e}") from None
     return validate_mesh(vertices, faces, where=f"{ctx}{path}", repair=repair)
 
 
