@@ -22,9 +22,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..geometry.aabb import SlabRay, intersect_aabb, slab_ray
-from ..geometry.triangle import RayFrame, ray_frame, triangle_distance
+from ..geometry.aabb import far_scale, intersect_aabb_soa, slab_ray
+from ..geometry.triangle import ray_frame, triangle_distance_soa
 from .base import Hits
+
+
+_SKIP: set = set()  # profiling knob
 
 
 class _Lanes(NamedTuple):
@@ -32,20 +35,20 @@ class _Lanes(NamedTuple):
     cur: jax.Array  # (P,) node ref: >=0 inner, <0 leaf, == n_inner done
     sp: jax.Array  # (P,)
     stack: jax.Array  # (P, S)
-    o: jax.Array  # (P, 3)
-    inv_d: jax.Array  # (P, 3)
-    k: jax.Array  # (P, 3)
-    s: jax.Array  # (P, 3)
+    o: tuple  # 3 x (P,)   (components kept apart: elementwise loops vectorise over lanes)
+    inv_d: tuple  # 3 x (P,)
+    k: tuple  # 3 x (P,)
+    s: tuple  # 3 x (P,)
     tmax: jax.Array  # (P,)
     tbest: jax.Array  # (P,)
     prim: jax.Array  # (P,)  original face id, BIG if none
-    u: jax.Array
-    v: jax.Array
+    row: jax.Array  # (P,) leaf-order triangle row of the best hit
 
 
 class _State(NamedTuple):
     lanes: _Lanes
     head: jax.Array  # () next queue position
+    iters: jax.Array  # () loop iterations so far
     out_t: jax.Array
     out_prim: jax.Array
     out_uv: jax.Array
@@ -68,7 +71,9 @@ def _prepare(bvh, origins, directions, tmax, active):
     return o, d, tm, act
 
 
-def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False):
+def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False, with_count=False):
+    """Closest hit (``Hits``) or any hit ((R,) bool). ``with_count`` also returns the number of
+    while-loop iterations (for profiling)."""
     o_all, d_all, tm_all, act = _prepare(bvh, origins, directions, tmax, active)
     dt = o_all.dtype
     idt = jnp.int64 if dt == jnp.float64 else jnp.int32
@@ -94,11 +99,13 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False)
         code = jnp.where(is_leaf, ~ln.cur, 0)
         start = code >> bvh.leaf_bits
         count = (code & leaf_mask) + 1
-        blk = jax.vmap(lambda s0: lax.dynamic_slice(tris, (s0, 0), (L, 10)))(start)  # (P, L, 10)
-        verts = blk[..., :9].reshape(P, L, 3, 3)
+        rows = start[:, None] + jnp.arange(L)
+        blk = tris.at[rows].get(mode="promise_in_bounds")  # (P, L, 10)
         pid = lax.bitcast_convert_type(blk[..., 9], idt)
-        frame = RayFrame(o=ln.o, k=ln.k, s=ln.s)
-        ok, t, u, v = jax.vmap(jax.vmap(triangle_distance, (None, 0)), (0, 0))(frame, verts)
+        col = lambda c: [x[:, None] for x in c]
+        ok, t, u, v = triangle_distance_soa(
+            col(ln.o), col(ln.k), col(ln.s), [blk[..., c] for c in range(9)]
+        )
         valid = ok & (t < ln.tmax[:, None]) & (jnp.arange(L) < count[:, None]) & is_leaf[:, None]
         if any_hit:
             found = jnp.any(valid, axis=1)
@@ -106,20 +113,21 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False)
             ln = ln._replace(prim=prim)
             ln = _pop(ln, is_leaf & ~found)
             return ln._replace(cur=jnp.where(found, DONE, ln.cur))
-        valid = valid & (t <= ln.tbest[:, None])
-        tc = jnp.where(valid, t, jnp.inf)
-        tmin = jnp.min(tc, axis=1)
-        cand = valid & (tc == tmin[:, None])
-        pmin = jnp.min(jnp.where(cand, pid, BIG), axis=1)
-        j = jnp.argmax(cand & (pid == pmin[:, None]), axis=1)
-        better = jnp.any(valid, axis=1) & ((tmin < ln.tbest) | ((tmin == ln.tbest) & (pmin < ln.prim)))
-        uj = jnp.take_along_axis(u, j[:, None], 1)[:, 0]
-        vj = jnp.take_along_axis(v, j[:, None], 1)[:, 0]
+        # One fused value per triangle (t or inf) reduced with ONE variadic reduce: XLA:CPU
+        # duplicates elementwise producers into every consumer fusion, so the triangle test must
+        # have a single consumer. Barycentrics are recomputed once per ray after traversal.
+        tv = jnp.where(valid & (t <= ln.tbest[:, None]), t, jnp.inf)
+        tmin, pmin, rmin = lax.reduce(
+            (tv, pid, rows.astype(idt)),
+            (jnp.asarray(jnp.inf, dt), jnp.asarray(BIG, idt), jnp.asarray(0, idt)),
+            _lexmin,
+            (1,),
+        )
+        better = (tmin < ln.tbest) | ((tmin == ln.tbest) & (pmin < ln.prim) & (tmin < jnp.inf))
         ln = ln._replace(
             tbest=jnp.where(better, tmin, ln.tbest),
             prim=jnp.where(better, pmin, ln.prim),
-            u=jnp.where(better, uj, ln.u),
-            v=jnp.where(better, vj, ln.v),
+            row=jnp.where(better, rmin, ln.row),
         )
         return _pop(ln, is_leaf)
 
@@ -141,8 +149,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False)
             hit = ln.prim != BIG
             out_t = st.out_t.at[widx].set(jnp.where(hit, ln.tbest, jnp.inf), mode="drop")
             out_prim = st.out_prim.at[widx].set(jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop")
-            uv = jnp.where(hit[:, None], jnp.stack([ln.u, ln.v], -1), 0)
-            out_uv = st.out_uv.at[widx].set(uv, mode="drop")
+            out_uv = st.out_uv.at[widx].set(ln.row, mode="drop")
         fin_i = fin.astype(jnp.int32)
         q = st.head + jnp.cumsum(fin_i) - 1
         take = fin & (q < n_active)
@@ -152,32 +159,31 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False)
         tm = tm_all.at[rid_new].get(mode="promise_in_bounds")
         sl = jax.vmap(slab_ray)(o, d)
         fr = jax.vmap(ray_frame)(o, d)
-        t2 = take[:, None]
+        sel = lambda new, old: tuple(jnp.where(take, new[:, c], old[c]) for c in range(3))
         ln = _Lanes(
             rid=jnp.where(take, rid_new, jnp.where(fin, -1, ln.rid)),
             cur=jnp.where(take, 0, ln.cur).astype(idt),
             sp=jnp.where(take, 0, ln.sp),
             stack=ln.stack,
-            o=jnp.where(t2, o, ln.o),
-            inv_d=jnp.where(t2, sl.inv_d, ln.inv_d),
-            k=jnp.where(t2, fr.k, ln.k),
-            s=jnp.where(t2, fr.s, ln.s),
+            o=sel(o, ln.o),
+            inv_d=sel(sl.inv_d, ln.inv_d),
+            k=sel(fr.k, ln.k),
+            s=sel(fr.s, ln.s),
             tmax=jnp.where(take, tm, ln.tmax),
             tbest=jnp.where(take, tm, ln.tbest),
             prim=jnp.where(take, BIG, ln.prim).astype(idt),
-            u=ln.u,
-            v=ln.v,
+            row=ln.row,
         )
-        return _State(ln, st.head + jnp.sum(fin_i), out_t, out_prim, out_uv)
+        return _State(ln, st.head + jnp.sum(fin_i), st.iters, out_t, out_prim, out_uv)
 
     def node_phase(ln: _Lanes):
         is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
         rec = nodes.at[jnp.where(is_inner, ln.cur, 0)].get(mode="promise_in_bounds")  # (P, 16)
         refs = lax.bitcast_convert_type(rec[:, 12:14], idt)
-        sl = SlabRay(o=ln.o, inv_d=ln.inv_d, neg=ln.inv_d < 0)
-        tlim = ln.tbest
-        hit_a, tn_a = intersect_aabb(sl, rec[:, 0:3], rec[:, 3:6], tlim)
-        hit_b, tn_b = intersect_aabb(sl, rec[:, 6:9], rec[:, 9:12], tlim)
+        box = lambda c0: [rec[:, c0 + c] for c in range(3)]
+        scale = far_scale(nodes.dtype)
+        hit_a, tn_a = intersect_aabb_soa(ln.o, ln.inv_d, box(0), box(3), ln.tbest, scale)
+        hit_b, tn_b = intersect_aabb_soa(ln.o, ln.inv_d, box(6), box(9), ln.tbest, scale)
         a_first = tn_a <= tn_b
         near = jnp.where(a_first, refs[:, 0], refs[:, 1])
         far = jnp.where(a_first, refs[:, 1], refs[:, 0])
@@ -193,14 +199,19 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False)
         return _pop(ln, none)
 
     def step(st: _State):
-        st = st._replace(lanes=leaf_phase(st.lanes))
+        if "leaf" not in _SKIP:
+            st = st._replace(lanes=leaf_phase(st.lanes))
+        else:
+            st = st._replace(lanes=_pop(st.lanes, st.lanes.cur < 0))
         st = refill(st)
-        return st._replace(lanes=node_phase(st.lanes))
+        if "node" not in _SKIP:
+            st = st._replace(lanes=node_phase(st.lanes))
+        return st
 
     def body(st):
         for _ in range(bvh.steps):
             st = step(st)
-        return st
+        return st._replace(iters=st.iters + 1)
 
     def cond(st):
         return jnp.any(st.lanes.rid >= 0) | (st.head < n_active)
@@ -211,21 +222,39 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False)
         cur=jnp.full((P,), DONE, idt),
         sp=jnp.zeros((P,), jnp.int32),
         stack=jnp.zeros((P, S), idt),
-        o=jnp.zeros((P, 3), dt),
-        inv_d=jnp.ones((P, 3), dt),
-        k=jnp.zeros((P, 3), jnp.int32),
-        s=jnp.zeros((P, 3), dt),
+        o=(zf, zf, zf),
+        inv_d=(zf + 1, zf + 1, zf + 1),
+        k=(jnp.zeros((P,), jnp.int32),) * 3,
+        s=(zf, zf, zf),
         tmax=zf,
         tbest=zf,
         prim=jnp.full((P,), BIG, idt),
-        u=zf,
-        v=zf,
+        row=jnp.zeros((P,), idt),
     )
     if any_hit:
         out0 = (jnp.zeros((R,), bool), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
     else:
-        out0 = (jnp.full((R,), jnp.inf, dt), jnp.full((R,), -1, jnp.int32), jnp.zeros((R, 2), dt))
-    st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), *out0))
-    if any_hit:
-        return st.out_t
-    return Hits(st.out_t, st.out_prim, st.out_uv)
+        out0 = (jnp.full((R,), jnp.inf, dt), jnp.full((R,), -1, jnp.int32), jnp.zeros((R,), idt))
+    st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), jnp.int32(0), *out0))
+    out = st.out_t if any_hit else _finish(tris, o_all, d_all, st.out_t, st.out_prim, st.out_uv)
+    return (out, st.iters) if with_count else out
+
+
+def _finish(tris, o, d, t, prim, row):
+    """Barycentrics of the final hits: one watertight test per ray on its hit triangle (the same
+    function as during traversal, so ``t``/``prim`` are exactly those found)."""
+    hit = prim >= 0
+    blk = tris.at[jnp.where(hit, row, 0)].get(mode="promise_in_bounds")  # (R, 10)
+    fr = jax.vmap(ray_frame)(o, d)
+    col = lambda a: [a[:, c] for c in range(3)]
+    _, _, u, v = triangle_distance_soa(col(fr.o), col(fr.k), col(fr.s), [blk[:, c] for c in range(9)])
+    uv = jnp.where(hit[:, None], jnp.stack([u, v], -1), 0)
+    return Hits(t, prim, uv.astype(t.dtype))
+
+
+def _lexmin(a, b):
+    """Lexicographic min on (t, prim) carrying a payload; associative and commutative."""
+    ta, pa, ra = a
+    tb, pb, rb = b
+    take_a = (ta < tb) | ((ta == tb) & (pa <= pb))
+    return (jnp.where(take_a, ta, tb), jnp.where(take_a, pa, pb), jnp.where(take_a, ra, rb))

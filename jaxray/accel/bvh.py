@@ -115,6 +115,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         ids = order[pos]
         c = cent[ids]
         lo, hi = tlo[ids], thi[ids]
+        lo_t, hi_t = np.ascontiguousarray(lo.T), np.ascontiguousarray(hi.T)
         cmin, cmax = _segment_bounds(c, c, offsets)
         ext = cmax - cmin
         scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1.0), 0.0)
@@ -125,11 +126,13 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         for a in range(3):
             key = seg * B + binidx[:, a]
             cnt = np.bincount(key, minlength=k * B).reshape(k, B)
-            blo = np.full((k * B, 3), np.inf)
-            bhi = np.full((k * B, 3), -np.inf)
-            np.minimum.at(blo, key, lo)
-            np.maximum.at(bhi, key, hi)
-            blo, bhi = blo.reshape(k, B, 3), bhi.reshape(k, B, 3)
+            blo = np.full((3, k * B), np.inf)
+            bhi = np.full((3, k * B), -np.inf)
+            for ax in range(3):  # 1-D ufunc.at has a fast path; 2-D is ~50x slower
+                np.minimum.at(blo[ax], key, lo_t[ax])
+                np.maximum.at(bhi[ax], key, hi_t[ax])
+            blo = blo.reshape(3, k, B).transpose(1, 2, 0)
+            bhi = bhi.reshape(3, k, B).transpose(1, 2, 0)
             l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
             l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
             r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]

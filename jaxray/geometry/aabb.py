@@ -43,3 +43,20 @@ def intersect_aabb(ray: SlabRay, lo: Float[Array, "3"], hi: Float[Array, "3"], t
 
 def empty_box(dtype=np.float32) -> np.ndarray:
     return np.array([np.inf] * 3 + [-np.inf] * 3, dtype=dtype)
+
+
+def intersect_aabb_soa(o, inv_d, lo, hi, tmax, scale):
+    """Elementwise (broadcasting) slab test on 3-lists of components; returns ``(hit, t_entry)``.
+    Same result as :func:`intersect_aabb`; used by batched traversal to avoid small trailing axes."""
+    t0 = [None] * 3
+    t1 = [None] * 3
+    for c in range(3):
+        neg = inv_d[c] < 0
+        a = (lo[c] - o[c]) * inv_d[c]
+        b = (hi[c] - o[c]) * inv_d[c]
+        t0[c] = jnp.where(neg, b, a)
+        t1[c] = jnp.where(neg, a, b)
+    tn = jnp.maximum(jnp.maximum(t0[0], t0[1]), jnp.maximum(t0[2], 0))
+    tf = jnp.minimum(jnp.minimum(t1[0], t1[1]) , t1[2]) * scale
+    tf = jnp.minimum(tf, tmax)
+    return tn <= tf, tn

@@ -44,7 +44,7 @@ def _pick(v, k):
     return jnp.where(k == 0, v[..., 0], jnp.where(k == 1, v[..., 1], v[..., 2]))
 
 
-def _edge(p, q, zero):
+def _edge(px, py, qx, qy, zero):
     """2D edge function ``px*qy - py*qx`` with both products rounded before the subtraction, so it
     is exactly antisymmetric (``edge(p, q) == -edge(q, p)``) and exactly 0 for ``p == q``.
 
@@ -53,9 +53,7 @@ def _edge(p, q, zero):
     Adding a *run-time* zero (``o - o`` of the ray origin, which no compiler may fold for floats)
     to each product forces it to be rounded first.
     """
-    a = p[..., 0] * q[..., 1] + zero
-    b = p[..., 1] * q[..., 0] + zero
-    return a - b
+    return (px * qy + zero) - (py * qx + zero)
 
 
 class TriangleHit(NamedTuple):
@@ -68,23 +66,38 @@ class TriangleHit(NamedTuple):
 def triangle_distance(ray: RayFrame, verts: Float[Array, "3 3"]):
     """Core of the watertight test: ``(ok, t, u, v)`` with ``ok`` = the ray's line passes through
     the (non-degenerate) triangle at ``t > 0``; the caller applies its own ``tmax``."""
-    rel = verts - ray.o  # (3 vertices, 3)
-    kx, ky, kz = ray.k[0], ray.k[1], ray.k[2]
-    rz = _pick(rel, kz)
-    x = _pick(rel, kx) - ray.s[0] * rz
-    y = _pick(rel, ky) - ray.s[1] * rz
-    z = ray.s[2] * rz
-    p2 = jnp.stack([x, y], axis=-1)  # (3, 2): A, B, C
-    # U = edge(B, C) weights A, V = edge(C, A) weights B, W = edge(A, B) weights C.
-    zero = ray.o[0] - ray.o[0]  # run-time 0 (nan for a non-finite origin: then no hit)
-    uvw = _edge(p2[jnp.array([1, 2, 0])], p2[jnp.array([2, 0, 1])], zero)
-    U, V, W = uvw[0], uvw[1], uvw[2]
+    comps = [verts[..., i, c] for i in range(3) for c in range(3)]
+    o = [ray.o[..., c] for c in range(3)]
+    k = [ray.k[..., c] for c in range(3)]
+    s = [ray.s[..., c] for c in range(3)]
+    return triangle_distance_soa(o, k, s, comps)
+
+
+def triangle_distance_soa(o, k, s, v):
+    """Elementwise (broadcasting) form of :func:`triangle_distance`: ``o, k, s`` are 3-lists of ray
+    components, ``v`` a 9-list ``v0x, v0y, v0z, v1x, ..., v2z``. Written on separate component
+    arrays so that batched calls are plain vectorised elementwise loops (no small trailing axes)."""
+    kx, ky, kz = k
+    zero = o[0] - o[0]  # run-time 0 (nan for a non-finite origin: then no hit)
+
+    def project(vx, vy, vz):
+        rx, ry, rz = vx - o[0], vy - o[1], vz - o[2]
+        pick = lambda kk: jnp.where(kk == 0, rx, jnp.where(kk == 1, ry, rz))
+        pz = pick(kz)
+        return pick(kx) - s[0] * pz, pick(ky) - s[1] * pz, s[2] * pz
+
+    ax, ay, az = project(*v[0:3])
+    bx, by, bz = project(*v[3:6])
+    cx, cy, cz = project(*v[6:9])
+    U = _edge(bx, by, cx, cy, zero)
+    V = _edge(cx, cy, ax, ay, zero)
+    W = _edge(ax, ay, bx, by, zero)
     outside = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
     det = U + V + W
-    T = U * z[0] + V * z[1] + W * z[2]
-    t = T / det
-    ok = (~outside) & (det != 0) & (t > 0)
+    T = U * az + V * bz + W * cz
     inv = 1.0 / det
+    t = T * inv
+    ok = (~outside) & (det != 0) & (t > 0)
     return ok, t, V * inv, W * inv
 
 
