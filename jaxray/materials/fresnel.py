@@ -12,7 +12,9 @@ from jaxtyping import Array, ArrayLike, Float
 
 
 def _safe_sqrt(x):
-    return jnp.sqrt(jnp.maximum(x, 0.0))
+    """sqrt(max(x, 0)) with finite gradients (also at and below 0)."""
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
 def fresnel_dielectric_polarized(
@@ -61,13 +63,16 @@ def fresnel_dielectric(
     ct = _safe_sqrt(cos_t2)
     matched = eta == 1
     special = matched | (ci == 0)
-    den_s = ci + eta_it * ct
-    den_p = ct + eta_it * ci
-    a_s = (ci - eta_it * ct) / jnp.where(den_s > 0, den_s, 1.0)
-    a_p = (ct - eta_it * ci) / jnp.where(den_p > 0, den_p, 1.0)
+    # Lanes whose value is fixed below evaluate the formula at benign stand-in values, so that
+    # neither the value nor its gradient can become non-finite.
+    fixed = special | (cos_t2 <= 0)
+    ci_ = jnp.where(fixed, 0.5, ci)
+    ct_ = jnp.where(fixed, 0.5, ct)
+    a_s = (ci_ - eta_it * ct_) / (ci_ + eta_it * ct_)
+    a_p = (ct_ - eta_it * ci_) / (ct_ + eta_it * ci_)
     r = 0.5 * (a_s * a_s + a_p * a_p)
+    r = jnp.where(cos_t2 <= 0, 1.0, r)  # total internal reflection
     r = jnp.where(special, jnp.where(matched, 0.0, 1.0), r)
-    r = jnp.where(cos_t2 <= 0, 1.0, r)
     cos_theta_t = jnp.where(cos_theta_i >= 0, -ct, ct)
     return r, cos_theta_t, eta_it, eta_ti
 
@@ -98,7 +103,7 @@ def fresnel_conductor(
     term4 = term2 * s2
     den2 = term3 + term4
     r_p = r_s * jnp.where(den2 > 0, (term3 - term4) / jnp.where(den2 > 0, den2, 1.0), 1.0)
-    return 0.5 * (r_s + r_p)
+    return jnp.clip(0.5 * (r_s + r_p), 0.0, 1.0)
 
 
 def reflect(w: Float[Array, "3"]) -> Float[Array, "3"]:
