@@ -14,6 +14,7 @@ from pathlib import Path
 from ._errors import JaxrayError
 
 EXIT_BAD_INPUT = 2
+CHECKPOINT = "checkpoint.npz"
 
 
 def _positive_int(text: str) -> int:
@@ -39,6 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--integrator", help="integrator name (default: the scene's)")
     r.add_argument("--max-depth", type=_positive_int, help="longest path, in segments")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    r.add_argument("--checkpoint-every", type=float, default=10.0, metavar="SECONDS",
+                   help="save DIR/checkpoint.npz this often; a killed render resumes from it")
     r.add_argument("--no-progress", action="store_true")
     return p
 
@@ -65,8 +68,16 @@ def cmd_render(args) -> int:
     from .scene import load_scene
 
     out: Path = args.out
-    if out.exists() and any(out.iterdir()) and not args.overwrite:
-        raise JaxrayError(f"{out}: output directory exists and is not empty; pass --overwrite")
+    ckpt = out / CHECKPOINT
+    if out.exists() and not args.overwrite:
+        others = [p.name for p in out.iterdir() if p.name != CHECKPOINT and not p.name.startswith(".")]
+        if others:
+            raise JaxrayError(
+                f"{out}: output directory already holds {', '.join(sorted(others))}; "
+                "pass --overwrite to replace it"
+            )
+    elif args.overwrite and ckpt.exists():
+        ckpt.unlink()
     scene = load_scene(args.scene)
     cam = scene.camera
     if args.width or args.height:
@@ -77,7 +88,14 @@ def cmd_render(args) -> int:
     if args.max_depth:
         integ = dataclasses.replace(integ, max_depth=args.max_depth)
     scene = scene.replace(camera=cam, integrator=integ, spp=args.spp or scene.spp).validate()
-    result = render(scene, spp=scene.spp, seed=args.seed, progress=not args.no_progress)
+    result = render(
+        scene,
+        spp=scene.spp,
+        seed=args.seed,
+        progress=not args.no_progress,
+        checkpoint=ckpt,
+        checkpoint_every_s=args.checkpoint_every,
+    )
     write_image(out / "image.exr", result.image)
     write_image(out / "image.png", result.image)
     write_json(
@@ -96,7 +114,10 @@ def cmd_render(args) -> int:
             "versions": _versions(),
         },
     )
+    ckpt.unlink(missing_ok=True)
     s = result.stats
+    if s["resumed_from_pass"]:
+        print(f"resumed from pass {s['resumed_from_pass']} of {s['passes']} ({ckpt})")
     print(
         f"wrote {out}/image.exr, image.png, render.json: {s['spp']} spp, "
         f"{s['time_s']:.2f} s render + {s['compile_s']:.2f} s compile, "

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import os
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from ._errors import SceneError
+from ._errors import JaxrayError, SceneError
 from ._sharding import devices, map_batch
 from .integrators.path import PathIntegrator
 from .scene.arrays import SceneArrays, scene_arrays
@@ -35,12 +39,87 @@ def make_integrator(scene: Scene, integrator: str | None = None, **overrides):
     return PathIntegrator(**settings)
 
 
-def _pass_size(spp: int, preferred: int) -> int:
-    """Largest number of samples per pixel per pass <= ``preferred`` that divides ``spp``."""
+#: Bytes one path of a pass holds at the pass's peak (path state, hit records, shadow rays, random
+#: numbers, traversal queue). XLA's buffer assignment of the Cornell box pass on CPU reports about
+#: 330 B/path (``compiled.memory_analysis().temp_size_in_bytes`` summed over devices, 64^2 to 256^2,
+#: 4 spp); twice that leaves room for larger scenes' traversal state.
+BYTES_PER_PATH = 640
+
+
+def available_memory_bytes() -> int:
+    """Memory the render may use: free device memory on accelerators, MemAvailable on the host."""
+    dev = devices()[0]
+    stats = getattr(dev, "memory_stats", lambda: None)()
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+
+
+def plan_pass(scene: Scene, spp: int, preferred: int, budget: int | None = None) -> int:
+    """Samples per pixel per pass: the largest divisor of ``spp`` <= ``preferred`` whose buffers fit
+    in ``budget`` bytes (default: half the available memory). Raises if even one sample per pixel
+    per pass does not fit, with the estimate, instead of letting the allocation crash."""
+    budget = available_memory_bytes() // 2 if budget is None else budget
+    pixels = scene.camera.width * scene.camera.height
     for k in range(min(preferred, spp), 0, -1):
-        if spp % k == 0:
+        if spp % k == 0 and pixels * k * BYTES_PER_PATH <= budget:
             return k
-    return 1
+    need = pixels * BYTES_PER_PATH
+    raise JaxrayError(
+        f"{scene.source}: camera resolution {scene.camera.width}x{scene.camera.height} needs about "
+        f"{need / 2**30:.1f} GiB per sample pass; {budget / 2**30:.1f} GiB is available for it. "
+        "Lower width/height."
+    )
+
+
+def scene_fingerprint(scene: Scene, *parts) -> str:
+    """Hash of everything that determines the image (geometry, materials, lights, camera, settings)."""
+    h = hashlib.sha256()
+    v, f = scene.triangles()
+    h.update(np.ascontiguousarray(v).tobytes())
+    h.update(np.ascontiguousarray(f).tobytes())
+    for s in scene.shapes:
+        h.update(repr((s.name, s.material, s.emission, len(s.faces))).encode())
+    h.update(repr(sorted(scene.materials.items())).encode())
+    h.update(repr(scene.point_lights).encode())
+    cam = dataclasses.asdict(scene.camera)
+    cam["to_world"] = np.asarray(scene.camera.to_world).tolist()
+    h.update(repr(sorted(cam.items())).encode())
+    h.update(repr((scene.integrator, scene.accel, parts)).encode())
+    return h.hexdigest()
+
+
+def _load_checkpoint(path: Path, fingerprint: str, shape):
+    if not path.is_file():
+        return 0, None, 0.0
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["fingerprint"]) != fingerprint or tuple(z["sum"].shape) != shape:
+                raise JaxrayError(
+                    f"{path}: checkpoint belongs to another render (scene, seed or spp differ); "
+                    "remove it or pass another output directory"
+                )
+            return int(z["passes"]), np.asarray(z["sum"], np.float32), float(z["time_s"])
+    except JaxrayError:
+        raise
+    except Exception as e:
+        raise JaxrayError(f"{path}: unreadable checkpoint ({e}); remove it to start over") from None
+
+
+def _save_checkpoint(path: Path, fingerprint: str, passes: int, total, time_s: float):
+    from .io import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, fingerprint=fingerprint, passes=passes, sum=np.asarray(total),
+                     time_s=time_s)
 
 
 def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int | None):
@@ -71,12 +150,19 @@ def render(
     num_devices: int | None = None,
     arrays: SceneArrays | None = None,
     callback: Callable[[int, np.ndarray, dict], None] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every_s: float = 10.0,
 ) -> RenderResult:
     """Render ``scene`` with ``spp`` samples per pixel; same ``seed`` -> same image.
 
     Samples are taken in passes of ``spp_per_pass`` (default from the scene's integrator settings),
     each pass one compiled program; ``callback(pass_index, running_mean_image, stats)`` is called
-    after every pass (used for progressive error curves and checkpoints).
+    after every pass (used for progressive error curves).
+
+    ``checkpoint``: a file where the running sum is saved (atomically, at most every
+    ``checkpoint_every_s`` seconds and after the last pass). If it exists and belongs to the same
+    scene, seed and pass plan, rendering resumes after its last completed pass; the result equals
+    an uninterrupted render. The caller removes it once the outputs are written.
     """
     spp = scene.spp if spp is None else spp
     if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or spp <= 0:
@@ -86,7 +172,7 @@ def render(
         arrays, host_stats = scene_arrays(scene)
     else:
         host_stats = {"accel_build_s": 0.0, "num_triangles": int(arrays.tri_p.shape[0])}
-    spp_pass = _pass_size(int(spp), spp_per_pass or scene.integrator.spp_per_pass)
+    spp_pass = plan_pass(scene, int(spp), spp_per_pass or scene.integrator.spp_per_pass)
     n_pass = int(spp) // spp_pass
     h, w = scene.camera.height, scene.camera.width
 
@@ -101,9 +187,19 @@ def render(
     total = jnp.zeros((h, w, 3), jnp.float32)
     nonfinite = 0
     t_render = 0.0
-    stats = dict(host_stats)
-    bar = tqdm(total=n_pass, desc="render", unit="pass", disable=not progress, leave=False)
-    for i in range(n_pass):
+    first = 0
+    if checkpoint is not None:
+        checkpoint = Path(checkpoint)
+        fingerprint = scene_fingerprint(scene, seed, spp, spp_pass, integ)
+        loaded = _load_checkpoint(checkpoint, fingerprint, (h, w, 3))
+        if loaded[1] is not None:
+            first, saved, t_render = loaded
+            total = jnp.asarray(saved)
+    stats = dict(host_stats, resumed_from_pass=first)
+    bar = tqdm(total=n_pass, initial=first, desc="render", unit="pass", disable=not progress,
+               leave=False)
+    last_save = time.perf_counter()
+    for i in range(first, n_pass):
         t1 = time.perf_counter()
         pixel_sum, bad = compiled(arrays, jax.random.fold_in(base_key, i))
         total = total + pixel_sum
@@ -111,6 +207,11 @@ def render(
         t_render += time.perf_counter() - t1
         nonfinite += int(bad)
         bar.update(1)
+        if checkpoint is not None and (
+            i == n_pass - 1 or time.perf_counter() - last_save >= checkpoint_every_s
+        ):
+            _save_checkpoint(checkpoint, fingerprint, i + 1, total, t_render)
+            last_save = time.perf_counter()
         if callback is not None:
             done = (i + 1) * spp_pass
             callback(i, np.asarray(total / done), {"time_s": t_render, "spp": done})

@@ -1,0 +1,87 @@
+"""Long renders survive being killed: checkpoints are atomic, a resumed render equals an
+uninterrupted one, and a render whose buffers cannot fit fails up front with the estimate."""
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+import jaxray
+from jaxray.cli import main
+from jaxray.io import read_image
+from jaxray.render import plan_pass
+
+from .helpers import sphere_cavity
+
+
+def test_resumed_render_equals_uninterrupted(tmp_path):
+    scene = sphere_cavity(albedo=0.5, width=8, height=8)
+    full = jaxray.render(scene, spp=32, seed=4, spp_per_pass=8, progress=False).image
+    ckpt = tmp_path / "render.ckpt.npz"
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(i, image, stats):
+        if i == 1:
+            raise Stop
+
+    with pytest.raises(Stop):
+        jaxray.render(scene, spp=32, seed=4, spp_per_pass=8, progress=False, checkpoint=ckpt,
+                      checkpoint_every_s=0.0, callback=stop_after_two)
+    assert ckpt.is_file()
+    resumed = jaxray.render(scene, spp=32, seed=4, spp_per_pass=8, progress=False, checkpoint=ckpt)
+    assert resumed.stats["resumed_from_pass"] == 2
+    np.testing.assert_allclose(resumed.image, full, rtol=1e-6)
+
+
+def test_checkpoint_of_another_render_is_refused(tmp_path):
+    scene = sphere_cavity(width=8, height=8)
+    ckpt = tmp_path / "c.npz"
+    jaxray.render(scene, spp=8, seed=1, progress=False, checkpoint=ckpt)
+    with pytest.raises(jaxray.JaxrayError, match="another render"):
+        jaxray.render(scene, spp=8, seed=2, progress=False, checkpoint=ckpt)
+
+
+def test_memory_guard_names_the_estimate():
+    scene = jaxray.load_scene("cornell-box")
+    huge = scene.replace(camera=dataclasses.replace(scene.camera, width=200_000, height=200_000))
+    with pytest.raises(jaxray.JaxrayError, match=r"200000x200000 needs about .* GiB"):
+        plan_pass(huge, 64, 4)
+    # Within budget it lowers the samples per pass instead of failing.
+    assert plan_pass(scene, 64, 16, budget=256 * 256 * 4 * 640) == 4
+
+
+def test_cli_killed_mid_render_resumes(tmp_path):
+    """SIGKILL a real CLI render; the output folder then holds no image and a valid checkpoint,
+    and running the same command again finishes from it."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jaxray.cli", "render", "cornell-box", "--out", str(out),
+           "--spp", "400", "--width", "16", "--height", "16", "--no-progress",
+           "--checkpoint-every", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    ckpt = out / "checkpoint.npz"
+    deadline = time.time() + 120
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert ckpt.exists(), proc.stderr.read().decode()
+    assert not (out / "image.exr").exists()
+    assert not [p for p in os.listdir(out) if p.endswith(".tmp")]
+    with np.load(ckpt) as z:
+        done = int(z["passes"])
+    assert 0 < done < 100
+    code = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert code.returncode == 0, code.stderr
+    assert "resumed" in code.stdout
+    assert not ckpt.exists()
+    img = read_image(out / "image.exr")
+    assert np.isfinite(img).all() and img.mean() > 0
