@@ -87,6 +87,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             return jnp.zeros((0,), bool)
         return Hits(jnp.zeros((0,), dt), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
     P = int(min(bvh.lanes, R))
+    K = int(min(P, bvh.leaf_lanes or max(1, P // 4)))
     lane_ix = jnp.arange(P)
     leaf_mask = (1 << bvh.leaf_bits) - 1
     nodes, tris = bvh.nodes, bvh.tris
@@ -95,41 +96,67 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
     n_active = jnp.sum(act, dtype=jnp.int32)
 
     def leaf_phase(ln: _Lanes):
+        # Only a few lanes sit at a leaf in any step (measured ~5-15%), and gathers cost ~1 ns per
+        # element on XLA:CPU, so leaf lanes are compacted into K slots (static) first; lanes that
+        # do not get a slot keep their leaf for the next step.
         is_leaf = ln.cur < 0
-        code = jnp.where(is_leaf, ~ln.cur, 0)
+        rank = jnp.cumsum(is_leaf.astype(jnp.int32)) - 1
+        sel = is_leaf & (rank < K)
+        slot_lane = jnp.zeros((K,), jnp.int32).at[jnp.where(sel, rank, K)].set(
+            lane_ix.astype(jnp.int32), mode="drop"
+        )
+        n_sel = jnp.minimum(jnp.sum(is_leaf, dtype=jnp.int32), K)
+        live = jnp.arange(K) < n_sel
+        g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
+        cur = g(ln.cur)
+        code = jnp.where(live, ~cur, 0)
         start = code >> bvh.leaf_bits
         count = (code & leaf_mask) + 1
         rows = start[:, None] + jnp.arange(L)
-        blk = tris.at[rows].get(mode="promise_in_bounds")  # (P, L, 10)
+        blk = tris.at[rows].get(mode="promise_in_bounds")  # (K, L, 10)
         pid = lax.bitcast_convert_type(blk[..., 9], idt)
-        col = lambda c: [x[:, None] for x in c]
-        ok, t, u, v = triangle_distance_soa(
-            col(ln.o), col(ln.k), col(ln.s), [blk[..., c] for c in range(9)]
-        )
-        valid = ok & (t < ln.tmax[:, None]) & (jnp.arange(L) < count[:, None]) & is_leaf[:, None]
+        o, k, sv = [g(x) for x in ln.o], [g(x) for x in ln.k], [g(x) for x in ln.s]
+        tmx = g(ln.tmax)
+        back = jnp.where(live, slot_lane, P)  # scatter index back to lanes
+        # The L tests are unrolled as elementwise (K,) chains: XLA:CPU runs reduces over a fused
+        # producer as scalar code (measured 6.7x slower than the unrolled form).
         if any_hit:
-            found = jnp.any(valid, axis=1)
-            prim = jnp.where(found, 0, ln.prim)
-            ln = ln._replace(prim=prim)
-            ln = _pop(ln, is_leaf & ~found)
+            found_k = jnp.zeros((K,), bool)
+            for jj in range(L):
+                ok, t, _, _ = triangle_distance_soa(o, k, sv, [blk[:, jj, c] for c in range(9)])
+                found_k = found_k | (ok & (t < tmx) & (jj < count) & live)
+            found = jnp.zeros((P,), bool).at[back].set(found_k, mode="drop")
+            ln = ln._replace(prim=jnp.where(found, 0, ln.prim))
+            ln = _pop(ln, sel & ~found)
             return ln._replace(cur=jnp.where(found, DONE, ln.cur))
-        # One fused value per triangle (t or inf) reduced with ONE variadic reduce: XLA:CPU
-        # duplicates elementwise producers into every consumer fusion, so the triangle test must
-        # have a single consumer. Barycentrics are recomputed once per ray after traversal.
-        tv = jnp.where(valid & (t <= ln.tbest[:, None]), t, jnp.inf)
-        tmin, pmin, rmin = lax.reduce(
-            (tv, pid, rows.astype(idt)),
-            (jnp.asarray(jnp.inf, dt), jnp.asarray(BIG, idt), jnp.asarray(0, idt)),
-            _lexmin,
-            (1,),
-        )
-        better = (tmin < ln.tbest) | ((tmin == ln.tbest) & (pmin < ln.prim) & (tmin < jnp.inf))
+        tb = g(ln.tbest)
+        tmin = jnp.full((K,), jnp.inf, dt)
+        pmin = jnp.full((K,), BIG, idt)
+        jmin = jnp.full((K,), L, jnp.int32)
+        for jj in range(L):
+            ok, t, _, _ = triangle_distance_soa(o, k, sv, [blk[:, jj, c] for c in range(9)])
+            tv = jnp.where(ok & (t < tmx) & (t <= tb) & (jj < count) & live, t, jnp.inf)
+            pj = jnp.where(tv < jnp.inf, pid[:, jj], BIG)  # a miss never wins a tie
+            tmin, pmin, jmin = _lexmin((tmin, pmin, jmin), (tv, pj, jnp.full((K,), jj, jnp.int32)))
+        # XLA:CPU fuses an elementwise chain into EACH of its consumers (no multi-output fusion):
+        # with three outputs the L tests ran 4-6 times. So the chain yields one int (the winning
+        # slot, L = none), materialised by a scatter (its single consumer); the winner is then
+        # re-tested alone to get t (bit-identical: same function, same inputs).
+        jsel = jnp.full((K + 1,), L, jnp.int32).at[jnp.arange(K)].set(jmin)[:K]
+        hitk = jsel < L
+        pick = lambda a: _select_slot(a, jsel, L)
+        ok, t_sel, _, _ = triangle_distance_soa(o, k, sv, [pick(blk[..., c]) for c in range(9)])
+        tmin = jnp.where(hitk, t_sel, jnp.inf)
+        pmin = pick(pid)
+        rmin = (start + jsel).astype(idt)
+        better = hitk & ((tmin < tb) | ((tmin == tb) & (pmin < g(ln.prim))))
+        bidx = jnp.where(better, back, P)
         ln = ln._replace(
-            tbest=jnp.where(better, tmin, ln.tbest),
-            prim=jnp.where(better, pmin, ln.prim),
-            row=jnp.where(better, rmin, ln.row),
+            tbest=ln.tbest.at[bidx].set(tmin, mode="drop"),
+            prim=ln.prim.at[bidx].set(pmin, mode="drop"),
+            row=ln.row.at[bidx].set(rmin, mode="drop"),
         )
-        return _pop(ln, is_leaf)
+        return _pop(ln, sel)
 
     def _pop(ln: _Lanes, mask):
         has = ln.sp > 0
@@ -199,13 +226,13 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         return _pop(ln, none)
 
     def step(st: _State):
-        if "leaf" not in _SKIP:
-            st = st._replace(lanes=leaf_phase(st.lanes))
-        else:
-            st = st._replace(lanes=_pop(st.lanes, st.lanes.cur < 0))
+        if "count_leaf" in _SKIP:
+            st = st._replace(iters=st.iters + jnp.sum(st.lanes.cur < 0))
+        st = st._replace(lanes=leaf_phase(st.lanes))
         st = refill(st)
-        if "node" not in _SKIP:
-            st = st._replace(lanes=node_phase(st.lanes))
+        if "count_node" in _SKIP:
+            st = st._replace(iters=st.iters + jnp.sum((st.lanes.cur >= 0) & (st.lanes.cur < n_inner)))
+        st = st._replace(lanes=node_phase(st.lanes))
         return st
 
     def body(st):
@@ -250,6 +277,14 @@ def _finish(tris, o, d, t, prim, row):
     _, _, u, v = triangle_distance_soa(col(fr.o), col(fr.k), col(fr.s), [blk[:, c] for c in range(9)])
     uv = jnp.where(hit[:, None], jnp.stack([u, v], -1), 0)
     return Hits(t, prim, uv.astype(t.dtype))
+
+
+def _select_slot(a, j, L):
+    """``a[i, j[i]]`` for (K, L) ``a`` by a select chain (no gather)."""
+    out = a[:, 0]
+    for jj in range(1, L):
+        out = jnp.where(j == jj, a[:, jj], out)
+    return out
 
 
 def _lexmin(a, b):

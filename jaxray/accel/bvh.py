@@ -240,7 +240,8 @@ class BVH(AbstractAccel):
 
     Static settings: ``leaf_size``, ``leaf_bits``, ``stack_size`` (max depth + 2, measured at build,
     so the stack can never overflow), ``lanes`` (persistent-lane pool size), ``steps`` (traversal
-    steps per while-loop iteration). ``stats`` is a static tuple of ``(name, value)``: node/leaf
+    steps per while-loop iteration), ``leaf_lanes`` (slots for
+    leaf tests per step; 0 = lanes // 4). ``stats`` is a static tuple of ``(name, value)``: node/leaf
     counts, depth, SAH cost, build time; ``dict(bvh.stats)``.
     """
 
@@ -251,6 +252,7 @@ class BVH(AbstractAccel):
     stack_size: int = eqx.field(static=True)
     lanes: int = eqx.field(static=True)
     steps: int = eqx.field(static=True)
+    leaf_lanes: int = eqx.field(static=True)
     stats: tuple = eqx.field(static=True)
 
     @property
@@ -268,7 +270,9 @@ class BVH(AbstractAccel):
         return _traverse.traverse(self, origins, directions, tmax, active, any_hit=True)
 
 
-def build_bvh(vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1) -> BVH:
+def build_bvh(
+    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0
+) -> BVH:
     """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options."""
     arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins)
     stats = dict(arrs["stats"])
@@ -282,5 +286,6 @@ def build_bvh(vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1) -> 
         stack_size=int(arrs["stack_size"]),
         lanes=int(lanes),
         steps=int(steps),
+        leaf_lanes=int(leaf_lanes),
         stats=tuple(sorted(stats.items())),
     )
