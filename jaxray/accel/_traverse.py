@@ -146,7 +146,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         hitk = jsel < L
         pick = lambda a: _select_slot(a, jsel, L)
         ok, t_sel, _, _ = triangle_distance_soa(o, k, sv, [pick(blk[..., c]) for c in range(9)])
-        tmin = jnp.where(hitk, t_sel, jnp.inf)
+        tmin = jnp.full((K + 1,), jnp.inf, dt).at[jnp.arange(K)].set(jnp.where(hitk, t_sel, jnp.inf))[:K]
         pmin = pick(pid)
         rmin = (start + jsel).astype(idt)
         better = hitk & ((tmin < tb) | ((tmin == tb) & (pmin < g(ln.prim))))
@@ -211,11 +211,20 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         scale = far_scale(nodes.dtype)
         hit_a, tn_a = intersect_aabb_soa(ln.o, ln.inv_d, box(0), box(3), ln.tbest, scale)
         hit_b, tn_b = intersect_aabb_soa(ln.o, ln.inv_d, box(6), box(9), ln.tbest, scale)
-        a_first = tn_a <= tn_b
+        # one decision per lane (0 none, 1 a, 2 b, 3 both a first, 4 both b first), materialised
+        # by a scatter so the slab tests are not re-fused into every consumer
+        code = jnp.where(
+            hit_a & hit_b, jnp.where(tn_a <= tn_b, 3, 4), jnp.where(hit_a, 1, jnp.where(hit_b, 2, 0))
+        )
+        code = jnp.where(is_inner, code, 0).astype(jnp.int32)
+        code = jnp.zeros((P + 1,), jnp.int32).at[lane_ix].set(code)[:P]
+        hit_a = (code == 1) | (code == 3) | (code == 4)
+        hit_b = (code == 2) | (code >= 3)
+        a_first = code != 4
         near = jnp.where(a_first, refs[:, 0], refs[:, 1])
         far = jnp.where(a_first, refs[:, 1], refs[:, 0])
-        both = hit_a & hit_b
-        push = is_inner & both
+        both = code >= 3
+        push = both
         stack = ln.stack.at[lane_ix, jnp.where(push, ln.sp, S)].set(far, mode="drop")
         one = jnp.where(hit_a, refs[:, 0], refs[:, 1])
         nxt = jnp.where(both, near, one)
