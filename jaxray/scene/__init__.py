@@ -1,4 +1,4 @@
-"""Scenes: the host-side description and its loaders (YAML, Mitsuba 3 XML, built-in scenes)."""
+"""Scenes: the host-side description and its loaders (YAML, Mitsuba 3 XML, pbrt-v4, built-in scenes)."""
 
 from .builtin import BUILTIN_SCENES as BUILTIN_SCENES
 from .builtin import cornell_box as cornell_box
@@ -13,4 +13,5 @@ from .loading import load_scene as load_scene
 from .mesh import MeshData as MeshData
 from .mesh import load_mesh as load_mesh
 from .mitsuba_xml import load_mitsuba_xml as load_mitsuba_xml
+from .pbrt import load_pbrt as load_pbrt
 from .yaml_format import parse_scene_dict as parse_scene_dict

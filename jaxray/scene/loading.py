@@ -11,12 +11,14 @@ from .._errors import SceneError
 from .builtin import BUILTIN_SCENES, builtin_scene
 from .description import Scene
 from .mitsuba_xml import load_mitsuba_xml
+from .pbrt import load_pbrt
 from .yaml_format import load_yaml, parse_scene_dict
 
 #: Folder searched for ``<name>.yaml`` when ``load_scene`` gets a bare name that is not built in.
 CONFIG_SCENES = Path(__file__).resolve().parents[2] / "configs" / "scenes"
 YAML_SUFFIXES = (".yaml", ".yml")
 XML_SUFFIXES = (".xml",)
+PBRT_SUFFIXES = (".pbrt",)
 
 
 def load_scene(
@@ -32,7 +34,8 @@ def load_scene(
 
     * a built-in name (``"cornell-box"``; see :data:`jaxray.scene.builtin.BUILTIN_SCENES`);
     * the name of ``configs/scenes/<name>.yaml`` (``"bunny-in-box"``);
-    * a path to a ``.yaml``/``.yml`` scene (format: ``docs/scene-format.md``) or a Mitsuba 3 ``.xml``;
+    * a path to a ``.yaml``/``.yml`` scene (format: ``docs/scene-format.md``), a Mitsuba 3 ``.xml``
+      or a pbrt-v4 ``.pbrt`` (subset: :mod:`jaxray.scene.pbrt`);
     * a mapping with the YAML structure (relative mesh paths resolve against ``base_dir``, default cwd).
 
     ``data_dir`` overrides the data folder used for ``data:`` mesh paths (default: :mod:`jaxray.data`).
@@ -53,14 +56,14 @@ def load_scene(
             raise SceneError(f"{s}: variables= only applies to Mitsuba XML files")
         return builtin_scene(s)
     suffix = path.suffix.lower()
-    if suffix not in YAML_SUFFIXES + XML_SUFFIXES:
+    if suffix not in YAML_SUFFIXES + XML_SUFFIXES + PBRT_SUFFIXES:
         candidate = CONFIG_SCENES / f"{s}.yaml"
         if isinstance(scene, str) and os.sep not in s and candidate.is_file():
             path, suffix = candidate, ".yaml"
         elif path.is_file():
             raise SceneError(
                 f"{path}: cannot tell the scene format from the extension {suffix or '(none)'!r}; "
-                f"expected {', '.join(YAML_SUFFIXES + XML_SUFFIXES)}"
+                f"expected {', '.join(YAML_SUFFIXES + XML_SUFFIXES + PBRT_SUFFIXES)}"
             )
         else:
             known = sorted(BUILTIN_SCENES) + sorted(p.stem for p in CONFIG_SCENES.glob("*.yaml"))
@@ -78,4 +81,6 @@ def load_scene(
         return load_mitsuba_xml(path, variables=dict(variables or {}))
     if variables:
         raise SceneError(f"{path}: variables= only applies to Mitsuba XML files")
+    if suffix in PBRT_SUFFIXES:
+        return load_pbrt(path)
     return load_yaml(path, data_dir=data_dir)
