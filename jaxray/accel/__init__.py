@@ -43,17 +43,21 @@ def _broadcast_rays(origins, directions, tmax, active):
     R = origins.shape[0]
     tm = jnp.full((R,), jnp.inf, origins.dtype) if tmax is None else jnp.broadcast_to(
         jnp.asarray(tmax, origins.dtype), (R,))
-    act = jnp.ones((R,), bool) if active is None else jnp.broadcast_to(jnp.asarray(active, bool), (R,))
+    act = None if active is None else jnp.broadcast_to(jnp.asarray(active, bool), (R,))
     return tm, act
 
 
 def intersect_sharded(accel, origins, directions, tmax=None, active=None) -> Hits:
     """``intersect`` with the rays split over all devices (``map_batch``)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
+    if act is None:
+        return map_batch(lambda a, o, d, t: a.intersect(o, d, t, None), accel, origins, directions, tm)
     return map_batch(lambda a, o, d, t, m: a.intersect(o, d, t, m), accel, origins, directions, tm, act)
 
 
 def occluded_sharded(accel, origins, directions, tmax, active=None):
     """``occluded`` with the rays split over all devices (``map_batch``)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
+    if act is None:
+        return map_batch(lambda a, o, d, t: a.occluded(o, d, t, None), accel, origins, directions, tm)
     return map_batch(lambda a, o, d, t, m: a.occluded(o, d, t, m), accel, origins, directions, tm, act)

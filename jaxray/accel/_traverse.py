@@ -87,13 +87,20 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             return jnp.zeros((0,), bool)
         return Hits(jnp.zeros((0,), dt), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
     P = int(min(bvh.lanes, R))
-    K = int(min(P, bvh.leaf_lanes or max(1, P // 4)))
+    K = int(min(P, bvh.leaf_lanes or max(1, P // 8)))
     lane_ix = jnp.arange(P)
     leaf_mask = (1 << bvh.leaf_bits) - 1
     nodes, tris = bvh.nodes, bvh.tris
 
-    perm = jnp.argsort(~act, stable=True).astype(jnp.int32)
-    n_active = jnp.sum(act, dtype=jnp.int32)
+    # stable compaction of the active rays to the front of the queue: O(R) cumsum + scatter
+    if active is None:  # (no cumsum over a constant: XLA would constant-fold it, slowly)
+        n_active = jnp.int32(R)
+        perm = jnp.arange(R, dtype=jnp.int32)
+    else:
+        a32 = act.astype(jnp.int32)
+        n_active = jnp.sum(a32)
+        pos = jnp.where(act, jnp.cumsum(a32) - 1, n_active + jnp.cumsum(1 - a32) - 1)
+        perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
 
     def leaf_phase(ln: _Lanes):
         # Only a few lanes sit at a leaf in any step (measured ~5-15%), and gathers cost ~1 ns per

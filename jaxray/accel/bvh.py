@@ -241,7 +241,7 @@ class BVH(AbstractAccel):
     Static settings: ``leaf_size``, ``leaf_bits``, ``stack_size`` (max depth + 2, measured at build,
     so the stack can never overflow), ``lanes`` (persistent-lane pool size), ``steps`` (traversal
     steps per while-loop iteration), ``leaf_lanes`` (slots for
-    leaf tests per step; 0 = lanes // 4). ``stats`` is a static tuple of ``(name, value)``: node/leaf
+    leaf tests per step; 0 = lanes // 8). ``stats`` is a static tuple of ``(name, value)``: node/leaf
     counts, depth, SAH cost, build time; ``dict(bvh.stats)``.
     """
 
