@@ -43,7 +43,11 @@ def sphere_cavity(
         shapes=(shape,),
         materials={"wall": Material(reflectance=(albedo,) * 3)},
         camera=Camera(
-            to_world=to_world, fov=60.0, width=width, height=height, near_clip=1e-3 * radius,
+            to_world=to_world,
+            fov=60.0,
+            width=width,
+            height=height,
+            near_clip=1e-3 * radius,
             far_clip=10 * radius,
         ),
         point_lights=lights,

@@ -33,8 +33,16 @@ def test_resumed_render_equals_uninterrupted(tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        jaxray.render(scene, spp=32, seed=4, spp_per_pass=8, progress=False, checkpoint=ckpt,
-                      checkpoint_every_s=0.0, callback=stop_after_two)
+        jaxray.render(
+            scene,
+            spp=32,
+            seed=4,
+            spp_per_pass=8,
+            progress=False,
+            checkpoint=ckpt,
+            checkpoint_every_s=0.0,
+            callback=stop_after_two,
+        )
     assert ckpt.is_file()
     resumed = jaxray.render(scene, spp=32, seed=4, spp_per_pass=8, progress=False, checkpoint=ckpt)
     assert resumed.stats["resumed_from_pass"] == 2
@@ -62,9 +70,24 @@ def test_cli_killed_mid_render_resumes(tmp_path):
     """SIGKILL a real CLI render; the output folder then holds no image and a valid checkpoint,
     and running the same command again finishes from it."""
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "jaxray.cli", "render", "cornell-box", "--out", str(out),
-           "--spp", "400", "--width", "16", "--height", "16", "--no-progress",
-           "--checkpoint-every", "0"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "jaxray.cli",
+        "render",
+        "cornell-box",
+        "--out",
+        str(out),
+        "--spp",
+        "400",
+        "--width",
+        "16",
+        "--height",
+        "16",
+        "--no-progress",
+        "--checkpoint-every",
+        "0",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     ckpt = out / "checkpoint.npz"
     deadline = time.time() + 120

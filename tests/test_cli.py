@@ -30,7 +30,10 @@ def test_render_writes_image_and_metadata(tmp_path):
     before = (out / "image.exr").read_bytes()
     assert main(["render", "cornell-box", "--out", str(out), *SMALL]) == 2
     assert (out / "image.exr").read_bytes() == before
-    assert main(["render", "cornell-box", "--out", str(out), "--overwrite", "--seed", "3", *SMALL]) == 0
+    assert (
+        main(["render", "cornell-box", "--out", str(out), "--overwrite", "--seed", "3", *SMALL])
+        == 0
+    )
     assert (out / "image.exr").read_bytes() != before
 
 
@@ -68,9 +71,18 @@ def test_non_positive_values_are_rejected(tmp_path, flag):
 
 def test_console_exit_code_is_2(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "jaxray.cli", "render", str(tmp_path / "missing.xml"), "--out",
-         str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "jaxray.cli",
+            "render",
+            str(tmp_path / "missing.xml"),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 2
     assert "missing.xml" in proc.stderr and "Traceback" not in proc.stderr

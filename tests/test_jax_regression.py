@@ -37,4 +37,6 @@ def test_jit_of_vmapped_ray_kernel_matches_eager():
         return jax.vmap(lambda a, b: jnp.sum((rot @ a) * (rot @ b)) / jnp.sum(b * b))(o, d)
 
     # Fused multiply-adds change the last bits under jit; the miscompilation changed whole values.
-    np.testing.assert_allclose(np.asarray(jax.jit(f)(o, d)), np.asarray(f(o, d)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(jax.jit(f)(o, d)), np.asarray(f(o, d)), rtol=1e-5, atol=1e-5
+    )

@@ -37,8 +37,14 @@ def test_point_light_in_sphere():
     rho I / (pi R^2) on a true sphere; interreflection multiplies it by sum rho^k (uniform
     irradiance property of the sphere). The icosphere is within 1% of the sphere at this level."""
     rho, intensity, depth = 0.5, 2.0, 5
-    scene = sphere_cavity(albedo=rho, emission=None, point_intensity=intensity, max_depth=depth,
-                          rr_depth=100, subdivisions=4)
+    scene = sphere_cavity(
+        albedo=rho,
+        emission=None,
+        point_intensity=intensity,
+        max_depth=depth,
+        rr_depth=100,
+        subdivisions=4,
+    )
     img = jaxray.render(scene, spp=32, progress=False).image
     expected = rho * intensity / np.pi * sum(rho**k for k in range(depth - 1))
     assert abs(img.mean() - expected) < 0.03 * expected
