@@ -20,6 +20,7 @@ from jaxray.materials import (
     OrenNayar,
     Phong,
     RoughConductor,
+    RoughDielectric,
     TorranceSparrow,
 )
 
@@ -41,10 +42,15 @@ CASES = {
     "ggx_0.6": RoughConductor(GGX(0.6), eta=0.2, k=3.9),
     "beckmann_0.2": RoughConductor(Beckmann(0.2), eta=1.5, k=0.5),
     "beckmann_0.7": RoughConductor(Beckmann(0.7), eta=1.5, k=0.5),
+    "rough_dielectric_ggx_0.2": RoughDielectric(GGX(0.2), eta=1.5),
+    "rough_dielectric_ggx_0.6": RoughDielectric(GGX(0.6), eta=1.33),
+    "rough_dielectric_beckmann_0.3": RoughDielectric(Beckmann(0.3), eta=1.5),
 }
 ANGLES = [(10.0, 0.3), (50.0, 2.0), (80.0, -1.0)]
 PARAMS = [(name, th, ph) for name in CASES for th, ph in ANGLES]
 PARAMS.append(("diffuse_two_sided", 130.0, 0.5))
+# Dielectrics from inside (including beyond the critical angle for eta = 1.5: 41.8 deg).
+PARAMS += [(n, th, 0.7) for n in CASES if n.startswith("rough_dielectric") for th in (150.0, 120.0)]
 SIGNIFICANCE = 0.01 / len(PARAMS)
 
 _nodes, _weights = np.polynomial.legendre.leggauss(QUAD)
@@ -66,25 +72,43 @@ def _pdf(bsdf, wo, wi):
     return jax.vmap(bsdf.pdf, (None, 0))(wo, wi)
 
 
+def _cell_integrals(bsdf, wo, z0, p0, sub):
+    """Integral of the pdf over cells [z0, z0 + dz] x [p0, p0 + dphi] (arrays of lower corners),
+    each split into sub x sub parts with QUAD x QUAD Gauss–Legendre points (d omega = dz dphi)."""
+    dz, dphi = 2.0 / RES_Z / sub, 2 * np.pi / RES_PHI / sub
+    k = np.arange(sub)
+    tz = (k[:, None] + 0.5 + 0.5 * _nodes[None, :]).reshape(-1) * dz  # (sub*Q,)
+    tp = (k[:, None] + 0.5 + 0.5 * _nodes[None, :]).reshape(-1) * dphi
+    wq = np.tile(_weights, sub)
+    z = z0[:, None, None] + tz[None, :, None]
+    p = p0[:, None, None] + tp[None, None, :]
+    z, p = np.broadcast_arrays(z, p)
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    wi = np.stack([r * np.cos(p), r * np.sin(p), z], -1).reshape(-1, 3).astype(np.float32)
+    pdf = np.asarray(_pdf(bsdf, wo, jnp.asarray(wi)), np.float64).reshape(z.shape)
+    return np.einsum("cij,i,j->c", pdf, wq, wq) * (0.25 * dz * dphi)
+
+
 def _expected(bsdf, wo):
-    """pdf integrated over each (z, phi) cell with Gauss–Legendre (d omega = dz dphi)."""
-    dz, dphi = 2.0 / RES_Z, 2 * np.pi / RES_PHI
-    zc = -1.0 + dz * (np.arange(RES_Z) + 0.5)
-    pc = -np.pi + dphi * (np.arange(RES_PHI) + 0.5)
-    z = (zc[:, None] + 0.5 * dz * _nodes[None, :]).reshape(-1)  # (RES_Z*Q,)
-    p = (pc[:, None] + 0.5 * dphi * _nodes[None, :]).reshape(-1)
-    zz, pp = np.meshgrid(z, p, indexing="ij")
-    r = np.sqrt(np.maximum(0.0, 1.0 - zz * zz))
-    wi = np.stack([r * np.cos(pp), r * np.sin(pp), zz], -1).reshape(-1, 3).astype(np.float32)
-    pdf = np.asarray(_pdf(bsdf, wo, jnp.asarray(wi)), np.float64).reshape(
-        RES_Z, QUAD, RES_PHI, QUAD
+    """pdf integrated over each (z, phi) cell; cells where a 2x2 composite rule disagrees with
+    the plain rule (a kink or a discontinuity inside, e.g. the edge of a refraction lobe) are
+    integrated again with a 16x16 composite rule."""
+    zc, pc = np.meshgrid(
+        -1.0 + 2.0 / RES_Z * np.arange(RES_Z),
+        -np.pi + 2 * np.pi / RES_PHI * np.arange(RES_PHI),
+        indexing="ij",
     )
-    w = np.einsum("i,j->ij", _weights, _weights) * (0.25 * dz * dphi)
-    return np.einsum("aibj,ij->ab", pdf, w)
+    z0, p0 = zc.ravel(), pc.ravel()
+    coarse = _cell_integrals(bsdf, wo, z0, p0, 1)
+    fine = _cell_integrals(bsdf, wo, z0, p0, 2)
+    bad = np.abs(fine - coarse) > 1e-4 * np.maximum(fine, 1e-3)
+    if bad.any():
+        fine[bad] = _cell_integrals(bsdf, wo, z0[bad], p0[bad], 16)
+    return fine.reshape(RES_Z, RES_PHI)
 
 
-def chi2_pvalue(bsdf, wo, key, n=N_SAMPLES):
-    u = jax.random.uniform(key, (n, 2), jnp.float32)
+def chi2_pvalue(bsdf, wo, key, n=N_SAMPLES, dims=3):
+    u = jax.random.uniform(key, (n, dims), jnp.float32)
     wi, pdf = (np.asarray(a, np.float64) for a in _sample(bsdf, wo, u))
     valid = pdf > 0
     assert np.all(np.isfinite(wi[valid]))
@@ -151,3 +175,12 @@ def test_chi2_detects_a_wrong_pdf():
         Mismatch(Phong(exponent=40.0), Phong(exponent=30.0)), wo, jax.random.key(3)
     )
     assert p < 1e-6
+
+
+@pytest.mark.parametrize("theta", [30.0, 140.0])
+def test_rough_dielectric_with_two_uniforms(theta):
+    """With 2 uniforms (what the path integrator passes) the lobe choice comes from the low bits
+    of u[1]; the sampled distribution still matches the pdf."""
+    bsdf = CASES["rough_dielectric_ggx_0.2"]
+    p, stat, dof = chi2_pvalue(bsdf, _direction(theta, 0.4), jax.random.key(11), dims=2)
+    assert p > SIGNIFICANCE, f"chi2={stat:.1f}, dof={dof}, p={p:.2e}"

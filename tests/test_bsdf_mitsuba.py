@@ -175,3 +175,43 @@ def test_smooth_dielectric_sample(int_ior, ext_ior, importance):
         np.testing.assert_allclose(s.pdf[i], float(bs.pdf), rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(s.eta[i], float(bs.eta), rtol=1e-6)
         np.testing.assert_allclose(s.weight[i], np.array(w), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("distribution", ["ggx", "beckmann"])
+@pytest.mark.parametrize("alpha", [0.1, 0.5])
+@pytest.mark.parametrize("int_ior,ext_ior", [(1.5, 1.0), (1.0, 1.33)])
+@pytest.mark.parametrize("importance", [False, True])
+def test_rough_dielectric(distribution, alpha, int_ior, ext_ior, importance):
+    """eval and pdf (reflection and transmission, from both sides) against ``roughdielectric``
+    with the same sampling strategy (GGX visible normals, Beckmann all normals with Walter's
+    widened sampling roughness)."""
+    from jaxray.materials import RoughDielectric
+
+    ref_bsdf = mi.load_dict(
+        {
+            "type": "roughdielectric",
+            "distribution": distribution,
+            "alpha": alpha,
+            "int_ior": int_ior,
+            "ext_ior": ext_ior,
+            "sample_visible": distribution == "ggx",
+        }
+    )
+    dist = {"ggx": GGX, "beckmann": Beckmann}[distribution](alpha)
+    ours_bsdf = RoughDielectric(dist, int_ior / ext_ior, importance=importance)
+    mode = mi.TransportMode.Importance if importance else mi.TransportMode.Radiance
+    ctx = mi.BSDFContext(mode)
+    wo = _directions(150, 11)
+    wi_rand = _directions(150, 12)
+    # Near the refracted and reflected directions too.
+    jitter = _directions(150, 13) * alpha
+    wi_refl = wo * np.array([-1, -1, 1], np.float32) + jitter
+    wi_refr = -wo + jitter
+    wi = np.concatenate([wi_rand, wi_refl, wi_refr])
+    wi = (wi / np.linalg.norm(wi, axis=-1, keepdims=True)).astype(np.float32)
+    wo = np.concatenate([wo, wo, wo])
+    ref = _mitsuba_eval(ref_bsdf, wo, wi, ctx)
+    ours = _ours(ours_bsdf, wo, wi)
+    for a, b in zip(ours, ref):
+        s = np.maximum(np.abs(b), 1.0)
+        np.testing.assert_allclose(a / s, b / s, rtol=5e-4, atol=5e-6)

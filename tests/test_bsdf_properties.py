@@ -20,6 +20,7 @@ from jaxray.materials import (
     OrenNayar,
     Phong,
     RoughConductor,
+    RoughDielectric,
     SmoothConductor,
     SmoothDielectric,
     TorranceSparrow,
@@ -57,7 +58,15 @@ DELTA = {
     "dielectric_matched": SmoothDielectric(1.0),
     "dielectric_importance": SmoothDielectric(1.33, importance=True),
 }
-RECIPROCAL = [n for n in SMOOTH]
+# name -> (bsdf, well-conditioned); checked with 3 uniforms and with the 2-uniform fallback.
+ROUGH_DIELECTRIC = {
+    "rd_ggx_0.3": (RoughDielectric(GGX(0.3), 1.5), True),
+    "rd_ggx_0.3_inv": (RoughDielectric(GGX(0.3), 1 / 1.33, importance=True), True),
+    "rd_beckmann_0.5": (RoughDielectric(Beckmann(0.5), 1.5), True),
+    "rd_ggx_tiny": (RoughDielectric(GGX(1e-7), 1.5), False),
+    # eta = 1: transmission degenerates to a delta at -wo (finite values only).
+    "rd_matched": (RoughDielectric(GGX(0.2), 1.0), False),
+}
 
 SPECIAL = np.array(
     [
@@ -306,3 +315,56 @@ def test_registry_builds_every_type():
     d = make("dielectric", int_ior=1.5, ext_ior=1.0)
     np.testing.assert_allclose(d.eta, 1.5)
     assert isinstance(make("mirror"), Mirror)
+    rd = make("roughdielectric", distribution="beckmann", alpha=0.3, eta=1.33)
+    assert isinstance(rd, RoughDielectric) and isinstance(rd.distribution, Beckmann)
+
+
+@pytest.mark.parametrize("name", list(ROUGH_DIELECTRIC))
+@settings(max_examples=10, deadline=None)
+@given(wo=directions, wi=directions, u=uniforms)
+def test_rough_dielectric_properties(name, wo, wi, u):
+    bsdf, conditioned = ROUGH_DIELECTRIC[name]
+    ev, ev_rev, pdf, s2, s3, ev_s, pdf_s = (
+        jax.tree.map(np.asarray, x) for x in _evaluate(bsdf, wo, wi, u)
+    )
+    _finite(ev, ev_rev, pdf, s2, s3, ev_s, pdf_s)
+    assert np.all(ev >= 0) and np.all(pdf >= 0)
+    for s in (s2, s3):
+        assert np.all(s.pdf >= 0) and np.all(s.weight >= 0) and not np.any(s.delta)
+        ok = s.pdf > 0
+        np.testing.assert_allclose(np.linalg.norm(s.wi[ok], axis=-1), 1.0, atol=1e-4)
+        refl = np.sign(s.wi[:, 2]) * np.sign(wo[:, 2]) > 0
+        np.testing.assert_array_equal(s.eta[ok & refl], 1.0)
+        eta = float(bsdf.eta)
+        expect = np.where(wo[:, 2] > 0, eta, 1 / eta)
+        np.testing.assert_allclose(s.eta[ok & ~refl], expect[ok & ~refl], rtol=1e-6)
+    if conditioned:
+        ok = s2.pdf > 0
+        ev_s, pdf_s = (np.asarray(x) for x in _eval_pdf(bsdf, wo, s3.wi))
+        ok3 = (s3.pdf > 0) & (pdf_s > 1e-3)
+        np.testing.assert_allclose(pdf_s[ok3], s3.pdf[ok3], rtol=3e-3)
+        np.testing.assert_allclose(
+            s3.weight[ok3], ev_s[ok3] / pdf_s[ok3][:, None], rtol=5e-3, atol=1e-5
+        )
+
+
+@eqx.filter_jit
+def _eval_pdf(bsdf, wo, wi):
+    return jax.vmap(bsdf.eval)(wo, wi), jax.vmap(bsdf.pdf)(wo, wi)
+
+
+@pytest.mark.parametrize("name", ["rd_ggx_0.3", "rd_beckmann_0.5"])
+def test_rough_dielectric_white_furnace(name):
+    """Importance mode (no radiance scaling): reflected + transmitted energy <= 1 from both
+    sides, close to 1 at normal incidence (single scattering loses a little)."""
+    bsdf, _ = ROUGH_DIELECTRIC[name]
+    bsdf = eqx.tree_at(lambda b: b.importance, bsdf, jnp.asarray(True))
+    for th in [0.0, 45.0, 80.0, 180.0, 150.0, 100.0]:
+        t = np.radians(th)
+        wo = jnp.array([np.sin(t), 0.0, np.cos(t)], jnp.float32)
+        u = jax.random.uniform(jax.random.key(int(th)), (200_000, 3))
+        w = np.asarray(jax.vmap(bsdf.sample, (None, 0))(wo, u).weight[:, 0])
+        a, err = w.mean(), w.std() / np.sqrt(w.size)
+        assert a <= 1.0 + 4 * err + 2e-3, (th, a)
+        if th in (0.0, 180.0):
+            assert a > 0.85, (th, a)  # single scattering loses some energy

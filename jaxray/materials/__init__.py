@@ -7,6 +7,7 @@ from .conductor import Mirror as Mirror
 from .conductor import RoughConductor as RoughConductor
 from .conductor import SmoothConductor as SmoothConductor
 from .conductor import conductor_ior as conductor_ior
+from .dielectric import RoughDielectric as RoughDielectric
 from .dielectric import SmoothDielectric as SmoothDielectric
 from .diffuse import Diffuse as Diffuse
 from .fresnel import fresnel_conductor as fresnel_conductor

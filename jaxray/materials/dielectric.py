@@ -1,4 +1,4 @@
-"""Smooth dielectric interface (glass/water): exact unpolarised Fresnel, Snell refraction,
+"""Smooth and rough dielectric interfaces (glass/water): exact unpolarised Fresnel, Snell refraction,
 total internal reflection. Two-sided by nature: ``wo.z < 0`` means the path arrives from inside.
 
 Transport mode. Radiance is not invariant across a refractive interface: it scales with
@@ -10,11 +10,13 @@ not scaled. ``BSDFSample.eta`` is ``eta_it`` for refraction (1 for reflection), 
 tracer accumulates for Russian roulette (``max(beta) * eta**2``).
 """
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .base import AbstractBSDF, BSDFSample, as_bool, as_float, lobe_choice
-from .fresnel import fresnel_dielectric, reflect, refract
+from .base import AbstractBSDF, BSDFSample, as_bool, as_float, lobe_choice, safe_div
+from .fresnel import fresnel_dielectric, reflect, reflect_about, refract
+from .microfacet import GGX, AbstractMicrofacetDistribution, half_vector
 
 
 class SmoothDielectric(AbstractBSDF):
@@ -66,4 +68,120 @@ class SmoothDielectric(AbstractBSDF):
             weight=jnp.where(ok, weight, 0.0),
             delta=jnp.asarray(True),
             eta=jnp.where(refl, 1.0, eta_it).astype(wo.dtype),
+        )
+
+
+def _refract_about(w, m, cos_theta_t, eta_ti):
+    """Refract ``w`` through a microfacet with normal ``m`` (Mitsuba's ``refract(wi, m, ...)``)."""
+    return m * (jnp.dot(w, m) * eta_ti + cos_theta_t) - w * eta_ti
+
+
+def _split_uniform(u):
+    """Two uniforms for the microfacet normal and one for the lobe choice: ``u[2]`` if given, else
+    ``u[1]`` is split into its high 12 bits (azimuth) and the rest (lobe choice)."""
+    if u.shape[0] >= 3:
+        return u[:2], u[2]
+    hi = jnp.floor(u[1] * 4096.0)
+    lo = u[1] * 4096.0 - hi
+    return jnp.stack([u[0], (hi + 0.5) / 4096.0]), lo
+
+
+class RoughDielectric(AbstractBSDF):
+    """Rough dielectric interface (Walter et al. 2007; Mitsuba's ``roughdielectric``): microfacet
+    reflection and refraction with Fresnel-weighted lobe choice, separable Smith masking, the
+    distribution a sub-module (:class:`GGX` visible-normal sampling, or :class:`Beckmann` with
+    Walter's sampling roughness ``alpha (1.2 - 0.2 sqrt|cos_o|)`` like Mitsuba's
+    ``sample_visible=False``). Two-sided by nature. Transport mode as in
+    :class:`SmoothDielectric`: in radiance mode (default) the refracted radiance is scaled by
+    ``1/eta_it**2``, which makes ``eval`` of transmission free of the ``eta**2`` factor.
+
+    ``sample`` needs 3 uniforms for full precision (``u[2]`` chooses the lobe); given only 2,
+    ``u[1]`` is split (azimuth quantised to 2^-12 of a turn).
+
+    Parameters: ``distribution``, ``eta`` (> 0), ``specular_reflectance``,
+    ``specular_transmittance`` (RGB in [0, 1]), ``importance`` (bool transport mode)."""
+
+    distribution: AbstractMicrofacetDistribution
+    eta: Float[Array, ""]
+    specular_reflectance: Float[Array, "3"]
+    specular_transmittance: Float[Array, "3"]
+    importance: Bool[Array, ""]
+
+    def __init__(
+        self,
+        distribution=None,
+        eta=1.5046,
+        specular_reflectance=1.0,
+        specular_transmittance=1.0,
+        importance=False,
+    ):
+        self.distribution = GGX(0.1) if distribution is None else distribution
+        self.eta = as_float(eta)
+        self.specular_reflectance = as_float(specular_reflectance, (3,))
+        self.specular_transmittance = as_float(specular_transmittance, (3,))
+        self.importance = as_bool(importance)
+
+    def _sampling_distribution(self, cos_o):
+        d = self.distribution
+        if d.sample_visible:
+            return d
+        scale = 1.2 - 0.2 * jnp.sqrt(jnp.abs(cos_o))
+        return eqx.tree_at(lambda x: x.alpha, d, d.alpha * scale)
+
+    def _value_pdf(self, wo, wi, m, refl):
+        """(eval, pdf) of the pair for microfacet ``m`` (upper hemisphere); refl = same side."""
+        cos_o, cos_i = wo[2], wi[2]
+        d = self.distribution
+        eta = jnp.where(cos_o > 0, self.eta, 1.0 / self.eta)
+        dom, dim = jnp.dot(wo, m), jnp.dot(wi, m)
+        ok = (cos_o != 0) & (cos_i != 0) & (dom * cos_o > 0) & (dim * cos_i > 0)
+        dm = d.D(m)
+        f = fresnel_dielectric(dom, self.eta)[0]
+        g = d.G1(wo, m) * d.G1(wi, m)
+        denom = (dom + eta * dim) ** 2
+        v_r = self.specular_reflectance * (f * safe_div(dm * g, 4.0 * jnp.abs(cos_o)))
+        factor = jnp.where(self.importance, eta * eta, 1.0)
+        v_t = self.specular_transmittance * (
+            (1.0 - f) * jnp.abs(safe_div(dm * g * factor * dom * dim, cos_o * denom))
+        )
+        value = jnp.where(refl, v_r, v_t)
+        sgn = jnp.where(cos_o >= 0, 1.0, -1.0)
+        wo_up = wo * sgn  # Mitsuba mulsign(wi, cos): -wo from inside
+        pdf_m = self._sampling_distribution(cos_o).pdf(wo_up, m)
+        dwh = jnp.where(refl, safe_div(1.0, 4.0 * dim), safe_div(eta * eta * dim, denom))
+        pdf = pdf_m * jnp.abs(dwh) * jnp.where(refl, f, 1.0 - f)
+        return jnp.where(ok, value, 0.0), jnp.where(ok, pdf, 0.0)
+
+    def _half(self, wo, wi):
+        refl = wo[2] * wi[2] > 0
+        eta = jnp.where(wo[2] > 0, self.eta, 1.0 / self.eta)
+        m, okm = half_vector(wo, wi * jnp.where(refl, 1.0, eta))
+        return m * jnp.where(m[2] < 0, -1.0, 1.0), refl, okm
+
+    def eval(self, wo, wi):
+        m, refl, okm = self._half(wo, wi)
+        return jnp.where(okm, self._value_pdf(wo, wi, m, refl)[0], 0.0)
+
+    def pdf(self, wo, wi):
+        m, refl, okm = self._half(wo, wi)
+        return jnp.where(okm, self._value_pdf(wo, wi, m, refl)[1], 0.0)
+
+    def sample(self, wo, u):
+        u2, u_choice = _split_uniform(u)
+        cos_o = wo[2]
+        sgn = jnp.where(cos_o >= 0, 1.0, -1.0)
+        wo_up = wo * sgn  # Mitsuba mulsign(wi, cos): -wo from inside
+        m = self._sampling_distribution(cos_o).sample(wo_up, u2)
+        f, cos_t, eta_it, eta_ti = fresnel_dielectric(jnp.dot(wo, m), self.eta)
+        choose_r = u_choice < f
+        wi = jnp.where(choose_r, reflect_about(wo, m), _refract_about(wo, m, cos_t, eta_ti))
+        refl = wo[2] * wi[2] > 0
+        value, pdf = self._value_pdf(wo, wi, m, refl)
+        ok = (refl == choose_r) & (pdf > 0)
+        return BSDFSample(
+            wi=wi,
+            pdf=jnp.where(ok, pdf, 0.0),
+            weight=jnp.where(ok, safe_div(value, pdf), 0.0),
+            delta=jnp.asarray(False),
+            eta=jnp.where(choose_r, 1.0, eta_it).astype(wo.dtype),
         )

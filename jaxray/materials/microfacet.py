@@ -15,6 +15,7 @@ of one distribution class stacks leaf-wise.
 """
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -35,6 +36,7 @@ def half_vector(wo, wi):
 
 class AbstractMicrofacetDistribution(eqx.Module):
     alpha: eqx.AbstractVar[Float[Array, ""]]
+    sample_visible: ClassVar[bool]
 
     def _a(self):
         return jnp.maximum(self.alpha, ALPHA_MIN)
@@ -68,6 +70,9 @@ class AbstractMicrofacetDistribution(eqx.Module):
 class Beckmann(AbstractMicrofacetDistribution):
     """Beckmann–Spizzichino distribution; ``alpha`` = RMS slope (> 0)."""
 
+    #: Class constant (not a field): ``sample`` draws all normals, like Mitsuba's
+    #: ``sample_visible=False``.
+    sample_visible: ClassVar[bool] = False
     alpha: Float[Array, ""]
 
     def __init__(self, alpha: ArrayLike = 0.1):
@@ -105,6 +110,8 @@ class Beckmann(AbstractMicrofacetDistribution):
 class GGX(AbstractMicrofacetDistribution):
     """Trowbridge–Reitz (GGX) distribution with visible-normal sampling; ``alpha`` > 0."""
 
+    #: Class constant (not a field): ``sample`` draws visible normals.
+    sample_visible: ClassVar[bool] = True
     alpha: Float[Array, ""]
 
     def __init__(self, alpha: ArrayLike = 0.1):

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 from .base import AbstractBSDF
 from .conductor import Mirror, RoughConductor, SmoothConductor, conductor_ior
-from .dielectric import SmoothDielectric
+from .dielectric import RoughDielectric, SmoothDielectric
 from .diffuse import Diffuse
 from .microfacet import GGX, Beckmann, TorranceSparrow
 from .oren_nayar import OrenNayar
@@ -23,6 +23,7 @@ REGISTRY: dict[str, type[AbstractBSDF]] = {
     "roughconductor": RoughConductor,
     "conductor": SmoothConductor,
     "dielectric": SmoothDielectric,
+    "roughdielectric": RoughDielectric,
     "mirror": Mirror,
 }
 
@@ -140,6 +141,11 @@ _PARAMS: dict[str, dict[str, Callable]] = {
     },
     "mirror": {"reflectance": _RGB01, "two_sided": _bool},
 }
+_PARAMS["roughdielectric"] = {
+    **_PARAMS["dielectric"],
+    "distribution": _choice("ggx", "beckmann"),
+    "alpha": _ALPHA,
+}
 
 
 def make(type: str, **params) -> AbstractBSDF:
@@ -147,8 +153,9 @@ def make(type: str, **params) -> AbstractBSDF:
 
     Conductors take either ``material`` (``Au``, ``Ag``, ``Cu``, ``Al`` or their English names)
     or ``eta``/``k``; ``roughconductor`` also ``distribution`` (``ggx`` default, ``beckmann``) and
-    ``alpha`` (default 0.1). ``dielectric`` takes ``eta`` or ``int_ior``/``ext_ior``
-    (``eta = int_ior / ext_ior``).
+    ``alpha`` (default 0.1). ``dielectric`` and ``roughdielectric`` take ``eta`` or
+    ``int_ior``/``ext_ior`` (``eta = int_ior / ext_ior``, defaults bk7 glass over air);
+    ``roughdielectric`` also ``distribution`` and ``alpha``.
     """
     if type not in REGISTRY:
         raise ValueError(f"material type is {type!r}; expected one of {sorted(REGISTRY)}")
@@ -161,12 +168,12 @@ def make(type: str, **params) -> AbstractBSDF:
         if "eta" in p or "k" in p:
             raise ValueError(f"{type}.material is given together with eta/k; expected one")
         p["eta"], p["k"] = conductor_ior(p.pop("material"))
-    if type == "roughconductor":
+    if type in ("roughconductor", "roughdielectric"):
         dist = {"ggx": GGX, "beckmann": Beckmann}[p.pop("distribution", "ggx")]
         p["distribution"] = dist(p.pop("alpha", 0.1))
-    if type == "dielectric":
+    if type in ("dielectric", "roughdielectric"):
         if "eta" in p and ("int_ior" in p or "ext_ior" in p):
-            raise ValueError("dielectric.eta is given together with int_ior/ext_ior; expected one")
+            raise ValueError(f"{type}.eta is given together with int_ior/ext_ior; expected one")
         if "int_ior" in p or "ext_ior" in p:
             p["eta"] = p.pop("int_ior", 1.5046) / p.pop("ext_ior", 1.000277)
     return REGISTRY[type](**p)
