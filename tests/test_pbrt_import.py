@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from jaxray import data as jdata
 from jaxray._errors import SceneError
@@ -414,3 +416,56 @@ def test_material_hook_names_supported_types(tmp_path):
             load_pbrt(_write(tmp_path, f'WorldBegin\nMaterial "{typ}"\n' + LIGHT + TRI))
     with pytest.raises(SceneError, match="unknown material type 'plastic'"):
         load_pbrt(_write(tmp_path, 'WorldBegin\nMaterial "plastic"\n' + LIGHT + TRI))
+
+
+SMALL = """LookAt 0 1 -4  0 1 0  0 1 0
+Camera "perspective" "float fov" [40]
+Film "rgb" "integer xresolution" [8] "integer yresolution" [6]
+Sampler "independent" "integer pixelsamples" 4
+Integrator "path" "integer maxdepth" [3]
+WorldBegin
+MakeNamedMaterial "white" "string type" "diffuse" "rgb reflectance" [0.7 0.7 0.7]
+AttributeBegin
+  Translate 0 2 0
+  ReverseOrientation
+  AreaLightSource "diffuse" "rgb L" [5 5 5] "float scale" 2
+  Shape "sphere" "float radius" 0.2
+AttributeEnd
+NamedMaterial "white"
+Shape "trianglemesh" "point3 P" [-1 0 -1 1 0 -1 1 0 1 -1 0 1] "integer indices" [0 1 2 0 2 3]
+    "normal N" [0 1 0 0 1 0 0 1 0 0 1 0]
+LightSource "point" "rgb I" [1 1 1] "point3 from" [0 1.5 0]
+"""
+
+
+def test_small_scene_loads():
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        s = load_pbrt(_write(Path(d), SMALL))
+    assert (s.camera.width, s.camera.height, s.spp, s.integrator.max_depth) == (8, 6, 4, 4)
+    assert s.shapes[0].emission == (10.0, 10.0, 10.0)
+
+
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_corrupted_files_raise_only_scene_error(tmp_path, data):
+    """Random token deletions, duplications and replacements never escape as another exception."""
+    toks = re.findall(r'"[^"]*"|\[|\]|[^\s\[\]"]+|\n', SMALL)
+    for _ in range(data.draw(st.integers(1, 4))):
+        k = data.draw(st.integers(0, len(toks) - 1))
+        op = data.draw(st.sampled_from(["delete", "duplicate", "replace"]))
+        if op == "delete":
+            del toks[k]
+        elif op == "duplicate":
+            toks.insert(k, toks[k])
+        else:
+            toks[k] = data.draw(st.sampled_from(['"', "[", "]", "-1", "0", "1e40", "nan", '"float x"',
+                                                 "true", '""', "AttributeEnd", "WorldBegin", "#"]))  # fmt: skip
+    path = _write(tmp_path, " ".join(toks))
+    try:
+        load_pbrt(path)
+    except SceneError as e:
+        assert str(e).startswith(str(path)) or "include" in str(e).lower(), str(e)

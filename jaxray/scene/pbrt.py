@@ -161,14 +161,18 @@ class _Param:
 class _Params:
     """A directive's parameter list; ``take`` marks a parameter used, ``finish`` rejects the rest."""
 
-    where: str  # "<file>:<line>: <Directive> "<type>"" prefix for errors
+    file: str
+    line: int  # the directive's line
+    label: str  # 'Directive "type"'
     items: dict[str, _Param]
+
+    @property
+    def where(self) -> str:
+        return f"{self.file}:{self.line}: {self.label}"
 
     def error(self, msg: str, p: _Param | None = None) -> SceneError:
         if p is not None:  # point at the parameter's own line
-            file, _, rest = self.where.partition(":")
-            _, _, rest = rest.partition(":")
-            return SceneError(f"{file}:{p.line}:{rest}: parameter {p.name!r}: {msg}")
+            return SceneError(f"{self.file}:{p.line}: {self.label}: parameter {p.name!r}: {msg}")
         return SceneError(f"{self.where}: {msg}")
 
     def take(self, name: str, types: tuple[str, ...]) -> _Param | None:
@@ -357,12 +361,12 @@ class _Parser:
             raise SceneError(f"{where}: expected the {what} as a quoted string, got {got}")
         return toks[i], i + 1
 
-    def _params(self, toks: list[_Tok], i: int, where: str) -> tuple[_Params, int]:
+    def _params(self, toks: list[_Tok], i: int, head: _Tok, label: str) -> tuple[_Params, int]:
         items: dict[str, _Param] = {}
         while i < len(toks) and toks[i].kind == "string":
             decl = toks[i]
             parts = decl.text.split()
-            pwhere = f"{decl.file}:{decl.line}: {where.split(': ', 1)[1]}"
+            pwhere = f"{decl.file}:{decl.line}: {label}"
             if len(parts) != 2:
                 raise SceneError(
                     f'{pwhere}: parameter declaration "{decl.text}"; expected "<type> <name>"'
@@ -393,7 +397,7 @@ class _Parser:
             else:
                 raise SceneError(f"{pwhere}: parameter {name!r}: unexpected ']'")
             items[name] = _Param(ptype, name, self._values(ptype, name, raw, pwhere), decl.line)
-        return _Params(where, items), i
+        return _Params(head.file, head.line, label, items), i
 
     @staticmethod
     def _values(ptype: str, name: str, raw: list[_Tok], where: str) -> list:
@@ -525,7 +529,7 @@ class _Parser:
             t, i = self._string_arg(
                 toks, i, where, "name" if name == "MakeNamedMaterial" else "type"
             )
-            params, i = self._params(toks, i, f'{where} "{t.text}"')
+            params, i = self._params(toks, i, tok, f'{name} "{t.text}"')
             getattr(self, "do_" + name)(t.text, params, where)
         return i
 
