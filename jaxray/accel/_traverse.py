@@ -98,8 +98,8 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         perm = jnp.arange(R, dtype=jnp.int32)
     else:
         a32 = act.astype(jnp.int32)
-        n_active = jnp.sum(a32)
-        pos = jnp.where(act, jnp.cumsum(a32) - 1, n_active + jnp.cumsum(1 - a32) - 1)
+        n_active = jnp.sum(a32, dtype=jnp.int32)
+        pos = jnp.where(act, jnp.cumsum(a32, dtype=jnp.int32) - 1, n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1)
         perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
 
     def leaf_phase(ln: _Lanes):
@@ -107,7 +107,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         # element on XLA:CPU, so leaf lanes are compacted into K slots (static) first; lanes that
         # do not get a slot keep their leaf for the next step.
         is_leaf = ln.cur < 0
-        rank = jnp.cumsum(is_leaf.astype(jnp.int32)) - 1
+        rank = jnp.cumsum(is_leaf, dtype=jnp.int32) - 1
         sel = is_leaf & (rank < K)
         slot_lane = jnp.zeros((K,), jnp.int32).at[jnp.where(sel, rank, K)].set(
             lane_ix.astype(jnp.int32), mode="drop"
@@ -185,7 +185,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             out_prim = st.out_prim.at[widx].set(jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop")
             out_uv = st.out_uv.at[widx].set(ln.row, mode="drop")
         fin_i = fin.astype(jnp.int32)
-        q = st.head + jnp.cumsum(fin_i) - 1
+        q = st.head + jnp.cumsum(fin_i, dtype=jnp.int32) - 1
         take = fin & (q < n_active)
         rid_new = perm.at[jnp.clip(q, 0, R - 1)].get(mode="promise_in_bounds")
         o = o_all.at[rid_new].get(mode="promise_in_bounds")
@@ -208,7 +208,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             prim=jnp.where(take, BIG, ln.prim).astype(idt),
             row=ln.row,
         )
-        return _State(ln, st.head + jnp.sum(fin_i), st.iters, out_t, out_prim, out_uv)
+        return _State(ln, st.head + jnp.sum(fin_i, dtype=jnp.int32), st.iters, out_t, out_prim, out_uv)
 
     def node_phase(ln: _Lanes):
         is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
@@ -243,11 +243,11 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
 
     def step(st: _State):
         if "count_leaf" in _SKIP:
-            st = st._replace(iters=st.iters + jnp.sum(st.lanes.cur < 0))
+            st = st._replace(iters=st.iters + jnp.sum(st.lanes.cur < 0, dtype=jnp.int32))
         st = st._replace(lanes=leaf_phase(st.lanes))
         st = refill(st)
         if "count_node" in _SKIP:
-            st = st._replace(iters=st.iters + jnp.sum((st.lanes.cur >= 0) & (st.lanes.cur < n_inner)))
+            st = st._replace(iters=st.iters + jnp.sum((st.lanes.cur >= 0) & (st.lanes.cur < n_inner), dtype=jnp.int32))
         st = st._replace(lanes=node_phase(st.lanes))
         return st
 

@@ -1,7 +1,8 @@
 """Axis-aligned boxes: robust slab test (single ray; vmap outside) and host-side helpers.
 
 The slab test is conservative in floating point (Ize 2013, "Robust BVH Ray Traversal"): the far
-distance is scaled up by a few ulps so a box touched by a watertight triangle hit is never culled.
+distance (clamped to tmax) is scaled up by 16 ulps so a box touched by a watertight triangle hit, or
+holding an exact tie with the current best hit, is never culled.
 Zero direction components are replaced by a tiny signed value so no ``0 * inf = nan`` appears.
 Empty boxes are stored as ``lo = +inf, hi = -inf`` and never hit.
 """
@@ -20,7 +21,7 @@ class SlabRay(NamedTuple):
 
 
 def far_scale(dtype) -> float:
-    return float(1.0 + 4.0 * np.finfo(dtype).eps)
+    return float(1.0 + 16.0 * np.finfo(dtype).eps)
 
 
 def slab_ray(o: Float[Array, "3"], d: Float[Array, "3"]) -> SlabRay:
@@ -35,9 +36,9 @@ def intersect_aabb(ray: SlabRay, lo: Float[Array, "3"], hi: Float[Array, "3"], t
     near = jnp.where(ray.neg, hi, lo)
     far = jnp.where(ray.neg, lo, hi)
     t0 = (near - ray.o) * ray.inv_d
-    t1 = (far - ray.o) * ray.inv_d * far_scale(lo.dtype)
+    t1 = (far - ray.o) * ray.inv_d
     tn = jnp.maximum(jnp.max(t0, axis=-1), 0)
-    tf = jnp.minimum(jnp.min(t1, axis=-1), tmax)
+    tf = jnp.minimum(jnp.min(t1, axis=-1), tmax) * far_scale(lo.dtype)
     return tn <= tf, tn
 
 
@@ -57,6 +58,7 @@ def intersect_aabb_soa(o, inv_d, lo, hi, tmax, scale):
         t0[c] = jnp.where(neg, b, a)
         t1[c] = jnp.where(neg, a, b)
     tn = jnp.maximum(jnp.maximum(t0[0], t0[1]), jnp.maximum(t0[2], 0))
-    tf = jnp.minimum(jnp.minimum(t1[0], t1[1]) , t1[2]) * scale
-    tf = jnp.minimum(tf, tmax)
+    # the slack also applies to tmax: a box whose entry rounds a few ulps past the current best
+    # hit may still hold an exact tie (coplanar faces), which must be tested for the tie-break
+    tf = jnp.minimum(jnp.minimum(jnp.minimum(t1[0], t1[1]), t1[2]), tmax) * scale
     return tn <= tf, tn

@@ -84,7 +84,8 @@ def triangle_distance_soa(o, k, s, v):
         rx, ry, rz = vx - o[0], vy - o[1], vz - o[2]
         pick = lambda kk: jnp.where(kk == 0, rx, jnp.where(kk == 1, ry, rz))
         pz = pick(kz)
-        return pick(kx) - s[0] * pz, pick(ky) - s[1] * pz, s[2] * pz
+        # (+ zero: keep every product rounded, so results are bit-identical in every program)
+        return pick(kx) - (s[0] * pz + zero), pick(ky) - (s[1] * pz + zero), s[2] * pz
 
     ax, ay, az = project(*v[0:3])
     bx, by, bz = project(*v[3:6])
@@ -94,7 +95,7 @@ def triangle_distance_soa(o, k, s, v):
     W = _edge(ax, ay, bx, by, zero)
     outside = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
     det = U + V + W
-    T = U * az + V * bz + W * cz
+    T = ((U * az + zero) + (V * bz + zero)) + (W * cz + zero)
     inv = 1.0 / det
     t = T * inv
     ok = (~outside) & (det != 0) & (t > 0)

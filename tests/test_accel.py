@@ -1,0 +1,302 @@
+"""BVH against the brute-force oracle, watertightness, masking, jit/eager, float64, sharding."""
+
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from jaxray.accel import (
+    BVH,
+    AbstractAccel,
+    build_accel,
+    intersect,
+    intersect_brute,
+    intersect_sharded,
+    occluded,
+    occluded_brute,
+    occluded_sharded,
+)
+
+DATA = pathlib.Path(os.environ.get("JAXRAY_DATA", "/work/shared/data"))
+LOWRES = DATA / "stanford" / "bunny_npm_lowres.ply"
+
+_intersect = eqx.filter_jit(intersect)
+_occluded = eqx.filter_jit(occluded)
+
+
+# ---------------------------------------------------------------- helpers (kept in this file)
+def _rays_at(V, n, seed, spread=1.0):
+    """Rays from a shell around the mesh towards random points near it (mix of hits and misses)."""
+    rng = np.random.default_rng(seed)
+    c = (V.min(0) + V.max(0)) / 2
+    r = float(np.linalg.norm(V - c, axis=1).max())
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    o = c + u * r * 1.5
+    tgt = c + rng.normal(size=(n, 3)) * r * 0.4 * spread
+    d = (tgt - o) * rng.uniform(0.3, 3.0, size=(n, 1))  # not normalised
+    return o.astype(np.float32), d.astype(np.float32)
+
+
+def _check_closest(V, F, h, b, o, d):
+    hp, bp = np.asarray(h.prim), np.asarray(b.prim)
+    ht, bt = np.asarray(h.t), np.asarray(b.t)
+    assert ((hp >= 0) == (bp >= 0)).all(), "hit/miss disagrees with brute force"
+    hit = bp >= 0
+    np.testing.assert_allclose(ht[hit], bt[hit], rtol=1e-4)
+    assert np.isinf(ht[~hit]).all() and (hp[~hit] == -1).all()
+    # prim identical, ties included: the triangle test rounds every product explicitly, so the
+    # BVH and the oracle compute bit-identical t and both keep the smallest face id on a tie
+    np.testing.assert_array_equal(hp, bp)
+    # barycentrics reproduce the hit point
+    ok = hit & (hp == bp)
+    tri = V[F[hp[ok]]].astype(np.float64)
+    uv = np.asarray(h.uv, np.float64)[ok]
+    p = (1 - uv[:, :1] - uv[:, 1:]) * tri[:, 0] + uv[:, :1] * tri[:, 1] + uv[:, 1:] * tri[:, 2]
+    q = o[ok] + ht[ok, None] * d[ok]
+    scale = np.abs(V).max()
+    np.testing.assert_allclose(p, q, atol=1e-4 * scale)
+
+
+def _soup(kind, seed, n=300):
+    rng = np.random.default_rng(seed)
+    if kind == "random":
+        V = rng.normal(size=(3 * n, 3))
+        V = V.reshape(n, 3, 3)
+        V = (V[:, :1] * 3 + V * 0.4).reshape(-1, 3)
+    elif kind == "coplanar":  # many overlapping triangles in the plane z = 0, some duplicated
+        V = rng.uniform(-1, 1, size=(3 * n, 3))
+        V[:, 2] = 0.0
+        V[3 * (n // 2) :] = V[: 3 * (n - n // 2)]
+    elif kind == "axis_aligned":  # axis-aligned right triangles on a grid (ties in boxes)
+        base = rng.integers(-4, 4, size=(n, 3)).astype(float)
+        ax = rng.integers(0, 3, size=n)
+        e1 = np.eye(3)[(ax + 1) % 3]
+        e2 = np.eye(3)[(ax + 2) % 3]
+        V = np.stack([base, base + e1, base + e2], 1).reshape(-1, 3)
+    elif kind == "degenerate":  # half zero-area (points, repeated, collinear), half good
+        a = rng.normal(size=(n, 3))
+        b = rng.normal(size=(n, 3))
+        c = rng.normal(size=(n, 3))
+        kind_ = rng.integers(0, 4, size=n)
+        c = np.where((kind_ == 0)[:, None], a, c)
+        b = np.where((kind_ == 1)[:, None], a, b)
+        c = np.where((kind_ == 2)[:, None], 2 * b - a, c)  # exactly collinear for ints? not always
+        V = np.stack([a, b, c], 1).reshape(-1, 3)
+    else:
+        raise AssertionError(kind)
+    F = np.arange(len(V)).reshape(-1, 3)
+    return V.astype(np.float32), F
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    if not LOWRES.exists():
+        pytest.skip(f"test mesh {LOWRES} not found (set JAXRAY_DATA to the data folder)")
+    m = trimesh.load(LOWRES, process=False)
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int64)
+    return V, F, build_accel(V, F, kind="bvh", lanes=512)
+
+
+# ---------------------------------------------------------------- tests
+def test_build_stats_and_layout(bunny):
+    V, F, bvh = bunny
+    assert isinstance(bvh, BVH) and isinstance(bvh, AbstractAccel)
+    s = dict(bvh.stats)
+    assert s["n_triangles"] == len(F)
+    assert s["n_leaves"] == s["n_inner"] + 1
+    assert s["nbytes"] == bvh.nbytes > 0
+    assert s["build_time_s"] < 1.0
+    assert s["sah_cost"] > 0 and s["max_depth"] < bvh.stack_size
+    assert bvh.nodes.dtype == jnp.float32 and bvh.nodes.shape[1] == 16
+
+
+def test_bvh_matches_brute_on_mesh(bunny):
+    V, F, bvh = bunny
+    o, d = _rays_at(V, 3000, seed=0)
+    h = _intersect(bvh, o, d)
+    b = intersect_brute(V, F, o, d)
+    assert 0.2 < float(np.mean(np.asarray(b.prim) >= 0)) < 0.95
+    _check_closest(V, F, h, b, o, d)
+    # any-hit with per-ray tmax around the closest hit distance
+    bt = np.where(np.isfinite(np.asarray(b.t)), np.asarray(b.t), 1.0)
+    tmax = (bt * np.random.default_rng(1).uniform(0.5, 1.5, size=len(bt))).astype(np.float32)
+    np.testing.assert_array_equal(
+        np.asarray(_occluded(bvh, o, d, tmax)), np.asarray(occluded_brute(V, F, o, d, tmax))
+    )
+
+
+def test_tmax_and_active(bunny):
+    V, F, bvh = bunny
+    o, d = _rays_at(V, 1000, seed=2)
+    full = _intersect(bvh, o, d)
+    ft = np.asarray(full.t)
+    # per-ray tmax just above / below the hit: a hit iff t < tmax (strict)
+    tmax = np.where(np.arange(len(ft)) % 2 == 0, ft * 1.001, ft * 0.999)
+    tmax = np.where(np.isfinite(tmax), tmax, 10.0).astype(np.float32)
+    h = _intersect(bvh, o, d, tmax)
+    b = intersect_brute(V, F, o, d, tmax)
+    _check_closest(V, F, h, b, o, d)
+    hit = np.isfinite(ft)
+    assert (np.asarray(h.prim)[hit & (np.arange(len(ft)) % 2 == 1)] == -1).all()
+    # scalar tmax
+    h2 = _intersect(bvh, o, d, 0.5)
+    _check_closest(V, F, h2, intersect_brute(V, F, o, d, 0.5), o, d)
+    # active mask: inactive rays miss, the others are unchanged
+    active = np.random.default_rng(3).random(len(o)) < 0.4
+    ha = _intersect(bvh, o, d, None, active)
+    np.testing.assert_array_equal(np.asarray(ha.prim)[active], np.asarray(full.prim)[active])
+    np.testing.assert_array_equal(np.asarray(ha.t)[active], ft[active])
+    assert (np.asarray(ha.prim)[~active] == -1).all() and np.isinf(np.asarray(ha.t)[~active]).all()
+    occ = np.asarray(_occluded(bvh, o, d, 10.0, active))
+    assert not occ[~active].any()
+    np.testing.assert_array_equal(occ[active], hit[active])
+    # no active ray at all
+    none = _intersect(bvh, o, d, None, np.zeros(len(o), bool))
+    assert (np.asarray(none.prim) == -1).all()
+
+
+@pytest.mark.parametrize("kind", ["random", "coplanar", "axis_aligned", "degenerate"])
+def test_bvh_matches_brute_on_soups(kind):
+    V, F = _soup(kind, seed=7)
+    bvh = build_accel(V, F, lanes=256, leaf_size=4)
+    rng = np.random.default_rng(11)
+    n = 1500
+    o = (rng.normal(size=(n, 3)) * 6).astype(np.float32)
+    tgt = V[rng.integers(0, len(V), n)] + rng.normal(size=(n, 3)).astype(np.float32) * 0.3
+    if kind in ("coplanar", "axis_aligned"):  # also rays exactly at vertices
+        tgt[: n // 3] = V[rng.integers(0, len(V), n // 3)]
+    d = (tgt - o).astype(np.float32)
+    h = _intersect(bvh, o, d)
+    b = intersect_brute(V, F, o, d)
+    _check_closest(V, F, h, b, o, d)
+    np.testing.assert_array_equal(
+        np.asarray(_occluded(bvh, o, d, 1.0)), np.asarray(occluded_brute(V, F, o, d, 1.0))
+    )
+    if kind == "degenerate":
+        area = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+        hp = np.asarray(h.prim)
+        assert (area[hp[hp >= 0]] > 0).all()
+        assert dict(bvh.stats)["n_dropped_degenerate"] > 0
+
+
+@pytest.mark.parametrize("shape", ["icosphere", "cube"])
+def test_watertight_edges_and_vertices(shape):
+    m = (
+        trimesh.creation.icosphere(subdivisions=2)
+        if shape == "icosphere"
+        else trimesh.creation.box()
+    )
+    V = np.asarray(m.vertices, np.float32)
+    F = np.asarray(m.faces, np.int64)
+    edges = np.asarray(m.edges_unique)
+    rng = np.random.default_rng(5)
+    ts = rng.uniform(0, 1, size=(len(edges), 1)).astype(np.float32)
+    pts = np.concatenate(
+        [
+            V[edges[:, 0]] + ts * (V[edges[:, 1]] - V[edges[:, 0]]),  # points on shared edges
+            0.5 * (V[edges[:, 0]] + V[edges[:, 1]]),  # edge midpoints
+            V,  # vertices
+        ]
+    ).astype(np.float32)
+    reps = 4
+    pts = np.repeat(pts, reps, axis=0)
+    # origins outside, rays entering the solid through the target (a point on an edge rounded to
+    # float32 may lie a hair outside a convex edge, so grazing rays could miss legitimately)
+    u = rng.normal(size=pts.shape)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    out = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    u = out + 0.3 * u  # stays within the cone of entering directions at edges and corners
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    o = (pts + u * 3.0).astype(np.float32)
+    d = (pts - o).astype(np.float32)
+    bvh = build_accel(V, F, lanes=256)
+    h = _intersect(bvh, o, d)
+    assert (np.asarray(h.prim) >= 0).all(), "a ray aimed at an edge/vertex slipped through"
+    b = intersect_brute(V, F, o, d)
+    assert (np.asarray(b.prim) >= 0).all()
+    np.testing.assert_array_equal(np.asarray(h.prim), np.asarray(b.prim))
+    np.testing.assert_allclose(np.asarray(h.t), 1.0, rtol=1e-4)  # the closest hit is the target
+    assert np.asarray(_occluded(bvh, o, d, 1.5)).all()
+
+
+def test_jit_eager_fori_and_sharded_agree(bunny):
+    V, F, bvh = bunny
+    o, d = _rays_at(V, 777, seed=9)  # odd count: exercises padding in map_batch
+    ref = _intersect(bvh, o, d)
+    eager = intersect(bvh, jnp.asarray(o), jnp.asarray(d))
+    np.testing.assert_array_equal(np.asarray(eager.prim), np.asarray(ref.prim))
+    np.testing.assert_array_equal(np.asarray(eager.t), np.asarray(ref.t))
+
+    @eqx.filter_jit
+    def loop(accel, o, d):
+        def body(i, acc):
+            h = intersect(accel, o + 0.0 * i, d)
+            return acc + (h.prim >= 0).astype(jnp.int32)
+
+        return jax.lax.fori_loop(0, 2, body, jnp.zeros(o.shape[0], jnp.int32))
+
+    cnt = loop(bvh, jnp.asarray(o), jnp.asarray(d))
+    np.testing.assert_array_equal(np.asarray(cnt), 2 * (np.asarray(ref.prim) >= 0))
+    sh = eqx.filter_jit(intersect_sharded)(bvh, o, d)
+    np.testing.assert_array_equal(np.asarray(sh.prim), np.asarray(ref.prim))
+    np.testing.assert_array_equal(np.asarray(sh.t), np.asarray(ref.t))
+    occ = eqx.filter_jit(occluded_sharded)(bvh, o, d, 10.0)
+    np.testing.assert_array_equal(np.asarray(occ), np.asarray(ref.prim) >= 0)
+
+
+def test_empty_and_tiny_meshes():
+    V = np.zeros((3, 3), np.float32)
+    F = np.array([[0, 1, 2]])  # one degenerate face -> empty BVH
+    o = np.zeros((5, 3), np.float32) + 1
+    d = -np.ones((5, 3), np.float32)
+    for VV, FF in [(V, F), (V, np.zeros((0, 3), np.int64))]:
+        bvh = build_accel(VV, FF, lanes=4)
+        h = _intersect(bvh, o, d)
+        assert (np.asarray(h.prim) == -1).all()
+        assert not np.asarray(_occluded(bvh, o, d, 10.0)).any()
+    V = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32)
+    bvh = build_accel(V, F, lanes=4)  # a single triangle: root is a leaf
+    h = _intersect(bvh, np.array([[0, 0, 1.0]], np.float32), np.array([[0, 0, -1.0]], np.float32))
+    assert int(h.prim[0]) == 0 and float(h.t[0]) == pytest.approx(1.0)
+
+
+def test_float64_path():
+    code = textwrap.dedent(
+        """
+        import jax, numpy as np, trimesh
+        jax.config.update("jax_enable_x64", True)
+        from jaxray.accel import build_accel, intersect, intersect_brute
+        m = trimesh.creation.icosphere(subdivisions=3)
+        V, F = np.asarray(m.vertices, np.float64), np.asarray(m.faces)
+        bvh = build_accel(V, F, lanes=64)
+        assert bvh.nodes.dtype == np.float64, bvh.nodes.dtype
+        rng = np.random.default_rng(0)
+        o = rng.normal(size=(300, 3)) * 3
+        d = rng.normal(size=(300, 3)) * 0.3 - o * 0.3
+        h = jax.jit(intersect)(bvh, o, d)
+        b = intersect_brute(V, F, o, d)
+        assert h.t.dtype == np.float64
+        assert (np.asarray(h.prim) == np.asarray(b.prim)).all()
+        ok = np.isfinite(np.asarray(b.t))
+        assert ok.sum() > 30
+        assert np.allclose(np.asarray(h.t)[ok], np.asarray(b.t)[ok], rtol=1e-12)
+        print("ok")
+        """
+    )
+    env = dict(os.environ, JAXRAY_HOST_DEVICES="1")
+    root = pathlib.Path(__file__).resolve().parents[1]
+    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-3000:]
