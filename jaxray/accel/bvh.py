@@ -43,8 +43,14 @@ def valid_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
     if tri.shape[0] == 0:
         return np.zeros(0, bool)
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    return np.isfinite(tri).all(axis=(1, 2)) & (np.abs(n).max(axis=1) > 0)
+    a = tri[:, 1] - tri[:, 0]
+    b = tri[:, 2] - tri[:, 0]
+    nz = (
+        (a[:, 1] * b[:, 2] != a[:, 2] * b[:, 1])
+        | (a[:, 2] * b[:, 0] != a[:, 0] * b[:, 2])
+        | (a[:, 0] * b[:, 1] != a[:, 1] * b[:, 0])
+    )
+    return np.isfinite(tri).all(axis=(1, 2)) & nz
 
 
 def _half_area(lo, hi):
@@ -73,8 +79,9 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     n = tri.shape[0]
     if n and (n + leaf_size) << leaf_bits >= np.iinfo(np.int32).max and fdt == np.float32:
         raise ValueError(f"build_accel(kind='bvh'): too many triangles ({n}) for int32 leaf refs")
-    tlo = tri.min(axis=1).astype(np.float64)
-    thi = tri.max(axis=1).astype(np.float64)
+    # build math in the storage precision (float32 by default: bounds are exact, SAH is a heuristic)
+    tlo = tri.min(axis=1)
+    thi = tri.max(axis=1)
     cent = 0.5 * (tlo + thi)
 
     order = np.arange(n, dtype=np.int64)
@@ -99,7 +106,6 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     open_ids = add_nodes(np.array([0]), np.array([n]), root_lo[None], root_hi[None])
     open_start, open_count = np.array([0]), np.array([n])
     depth = 0
-    B = bins
     while True:
         m = open_count > leaf_size
         open_ids, open_start, open_count = open_ids[m], open_start[m], open_count[m]
@@ -107,6 +113,9 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         if k == 0:
             break
         depth += 1
+        # fewer bins once nodes are small (deep levels hold most nodes; 16 bins for 10 triangles
+        # only cost time)
+        B = int(min(bins, max(4, int(np.median(open_count)) // 2)))
         offsets = np.concatenate([[0], np.cumsum(open_count)[:-1]])
         total = int(open_count.sum())
         seg = np.repeat(np.arange(k), open_count)
@@ -118,7 +127,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         lo_t, hi_t = np.ascontiguousarray(lo.T), np.ascontiguousarray(hi.T)
         cmin, cmax = _segment_bounds(c, c, offsets)
         ext = cmax - cmin
-        scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1.0), 0.0)
+        scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
         binidx = np.clip(((c - cmin[seg]) * scale[seg]).astype(np.int64), 0, B - 1)  # (total, 3)
         best_cost = np.full(k, np.inf)
         best_axis = np.zeros(k, np.int64)
@@ -126,8 +135,8 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         for a in range(3):
             key = seg * B + binidx[:, a]
             cnt = np.bincount(key, minlength=k * B).reshape(k, B)
-            blo = np.full((3, k * B), np.inf)
-            bhi = np.full((3, k * B), -np.inf)
+            blo = np.full((3, k * B), np.inf, lo.dtype)
+            bhi = np.full((3, k * B), -np.inf, lo.dtype)
             for ax in range(3):  # 1-D ufunc.at has a fast path; 2-D is ~50x slower
                 np.minimum.at(blo[ax], key, lo_t[ax])
                 np.maximum.at(bhi[ax], key, hi_t[ax])
