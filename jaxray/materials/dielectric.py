@@ -150,6 +150,9 @@ class RoughDielectric(AbstractBSDF):
         pdf_m = self._sampling_distribution(cos_o).pdf(wo_up, m)
         dwh = jnp.where(refl, safe_div(1.0, 4.0 * dim), safe_div(eta * eta * dim, denom))
         pdf = pdf_m * jnp.abs(dwh) * jnp.where(refl, f, 1.0 - f)
+        # Degenerate configurations (grazing wo with |cos| ~ 1e-30, index-matched refraction
+        # straight through) can overflow float32: they are reported as impossible.
+        ok = ok & jnp.isfinite(pdf) & jnp.all(jnp.isfinite(value))
         return jnp.where(ok, value, 0.0), jnp.where(ok, pdf, 0.0)
 
     def _half(self, wo, wi):
