@@ -29,11 +29,34 @@ from ..geometry.frame import (
     to_world,
 )
 from ..geometry.sampling import square_to_triangle
-from ..materials.diffuse import Diffuse
 from ..scene.arrays import SceneArrays
 
-#: Uniform numbers one bounce consumes: light pick, 2 light position, 2 BSDF direction, roulette.
-_DIMS_PER_BOUNCE = 6
+#: Uniform numbers one bounce consumes: light pick, 2 light position, 3 BSDF (direction and lobe),
+#: roulette.
+_DIMS_PER_BOUNCE = 7
+
+
+def _bsdf(scene: SceneArrays, mat):
+    """(kind, one BSDF per table) for material ``mat`` of one ray; rows of the tables the
+    material is not in are clamped and ignored by ``_dispatch``."""
+    slot = scene.mat_slot[mat]
+
+    def row(table):
+        n = jax.tree_util.tree_leaves(table)[0].shape[0]
+        i = jnp.minimum(slot, n - 1)
+        return jax.tree_util.tree_map(lambda x: x[i], table)
+
+    return scene.mat_kind[mat], [row(t) for t in scene.bsdf_tables]
+
+
+def _dispatch(kind, tables, method, *args):
+    """Call ``method`` on the BSDF of this ray's kind. With one kind in the scene this is a plain
+    call; otherwise every present kind is evaluated and the ray's result selected (under vmap a
+    switch lowers to the same selects), so only kinds the scene has are compiled."""
+    outs = [getattr(b, method)(*args) for b in tables]
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree_util.tree_map(lambda *xs: lax.select_n(kind, *xs), *outs)
 
 
 class PathIntegrator(eqx.Module):
@@ -125,7 +148,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
     max_depth, rr_depth = integrator.max_depth, integrator.rr_depth
 
     def bounce(k, state):
-        o, d, tmax, beta, radiance, active, prev_pdf, prev_delta = state
+        o, d, tmax, beta, radiance, active, prev_pdf, prev_delta, eta = state
         hits = intersect(scene.accel, o, d, tmax, active=active)
         hit = active & (hits.prim >= 0)
         prim = jnp.maximum(hits.prim, 0)
@@ -151,20 +174,20 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
 
         def shade(p, ng, wo, mat, u):
             s, tt = coordinate_system(ng)
-            bsdf = Diffuse(scene.mat_reflectance[mat], scene.mat_two_sided[mat])
+            kind, tables = _bsdf(scene, mat)
             wo_l = to_local(wo, s, tt, ng)
             # Next-event estimation.
             wl, li, pdf_l, ok_l, y = _sample_light(scene, p, u[0:3])
             dl = normalize(wl)
             dl_l = to_local(dl, s, tt, ng)
-            f = bsdf.eval(wo_l, dl_l)
-            pdf_b = bsdf.pdf(wo_l, dl_l)
+            f = _dispatch(kind, tables, "eval", wo_l, dl_l)
+            pdf_b = _dispatch(kind, tables, "pdf", wo_l, dl_l)
             w_l = jnp.where(pdf_l > 0, _mis(pdf_l, pdf_b), 1.0)
             contrib = f * li * w_l
             so = offset_origin(p, ng, dl)
             ok_l = ok_l & jnp.any(contrib > 0)
             # BSDF sampling.
-            bs = bsdf.sample(wo_l, u[3:5])
+            bs = _dispatch(kind, tables, "sample", wo_l, u[3:6])
             wi = to_world(bs.wi, s, tt, ng)
             no = offset_origin(p, ng, wi)
             return contrib, so, y - so, ok_l, bs, wi, no
@@ -177,14 +200,15 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         radiance = radiance + jnp.where((nee & ~blocked)[:, None], beta * contrib, 0.0)
 
         beta = beta * bs.weight
+        eta = eta * bs.eta
         depth = k + 1
-        q = jnp.minimum(jnp.max(beta, axis=-1), 0.95)
+        q = jnp.minimum(jnp.max(beta, axis=-1) * eta * eta, 0.95)
         roulette = depth >= rr_depth
         beta = jnp.where(roulette, beta / jnp.where(q > 0, q, 1.0)[:, None], beta)
-        survive = ~roulette | (u[:, 5] < q)
+        survive = ~roulette | (u[:, 6] < q)
         active = cont & (bs.pdf > 0) & survive & jnp.any(beta > 0, axis=-1)
         tmax = jnp.full((n,), jnp.inf, dtype)
-        return no, wi, tmax, beta, radiance, active, bs.pdf, bs.delta
+        return no, wi, tmax, beta, radiance, active, bs.pdf, bs.delta, eta
 
     state = (
         o,
@@ -195,6 +219,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         jnp.ones((n,), bool),
         jnp.zeros((n,), dtype),
         jnp.zeros((n,), bool),
+        jnp.ones((n,), dtype),
     )
     radiance = lax.fori_loop(0, max_depth, bounce, state)[4]
     finite = jnp.all(jnp.isfinite(radiance), axis=-1)

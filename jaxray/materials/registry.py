@@ -148,6 +148,19 @@ _PARAMS["roughdielectric"] = {
 }
 
 
+#: Types whose BSDF has only delta lobes (no next-event estimation at their surfaces).
+DELTA_TYPES = frozenset({"mirror", "conductor", "dielectric"})
+#: Types that transmit light (a surface behind them can receive caustics).
+TRANSMISSIVE_TYPES = frozenset({"dielectric", "roughdielectric"})
+
+
+def parameter_names(type: str) -> tuple[str, ...]:
+    """Parameters ``make(type, ...)`` accepts."""
+    if type not in _PARAMS:
+        raise ValueError(f"material type is {type!r}; expected one of {sorted(REGISTRY)}")
+    return tuple(_PARAMS[type])
+
+
 def make(type: str, **params) -> AbstractBSDF:
     """Build the BSDF registered as ``type`` from validated plain parameters.
 

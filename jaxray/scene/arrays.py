@@ -7,11 +7,13 @@ from __future__ import annotations
 import time
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ..accel import AbstractAccel, build_accel
+from ..materials.base import AbstractBSDF
 from .description import Camera, Scene
 
 
@@ -72,8 +74,12 @@ class SceneArrays(eqx.Module):
     tri_emission: Float[Array, "F 3"]
     #: Probability that next-event estimation picks this face (zero for non-emitters).
     tri_light_pmf: Float[Array, " F"]
-    mat_reflectance: Float[Array, "M 3"]
-    mat_two_sided: Bool[Array, " M"]
+    #: One table per BSDF kind present in the scene (class and parameter structure): the kind's
+    #: materials stacked leaf-wise. A scene with one kind compiles no dispatch at all.
+    bsdf_tables: tuple[AbstractBSDF, ...]
+    #: Per material: which table, and which row of it.
+    mat_kind: Int[Array, " M"]
+    mat_slot: Int[Array, " M"]
     #: Next-event estimation picks one light from this table: area-light faces first, then points.
     light_tri: Int[Array, " La"]
     light_cdf: Float[Array, " L"]
@@ -94,8 +100,10 @@ def scene_arrays(
         accel = build_accel(vertices, faces, kind=scene.accel)
     build_s = time.perf_counter() - t0
 
-    names = list(scene.materials)
+    used = {s.material for s in scene.shapes}
+    names = [n for n in scene.materials if n in used]
     mat_index = {n: i for i, n in enumerate(names)}
+    tables, mat_kind, mat_slot = _bsdf_tables([scene.materials[n].bsdf() for n in names], dtype)
     tri_material = np.concatenate(
         [np.full(len(s.faces), mat_index[s.material], np.int32) for s in scene.shapes]
     )
@@ -135,8 +143,9 @@ def scene_arrays(
         tri_material=jnp.asarray(tri_material),
         tri_emission=jnp.asarray(tri_emission, dtype),
         tri_light_pmf=jnp.asarray(tri_light_pmf, dtype),
-        mat_reflectance=jnp.asarray([scene.materials[n].reflectance for n in names], dtype),
-        mat_two_sided=jnp.asarray([scene.materials[n].two_sided for n in names]),
+        bsdf_tables=tables,
+        mat_kind=jnp.asarray(mat_kind, jnp.int32),
+        mat_slot=jnp.asarray(mat_slot, jnp.int32),
         light_tri=jnp.asarray(emissive.astype(np.int32)),
         light_cdf=jnp.asarray(cdf, dtype),
         point_position=jnp.asarray(pos, dtype),
@@ -145,5 +154,28 @@ def scene_arrays(
         num_area_lights=int(len(emissive)),
         num_point_lights=int(len(pos)),
     )
-    stats = {"accel_build_s": build_s, "num_triangles": int(len(faces))}
+    stats = {
+        "accel_build_s": build_s,
+        "num_triangles": int(len(faces)),
+        "bsdf_kinds": [type(t).__name__ for t in tables],
+    }
     return arrays, stats
+
+
+def _bsdf_tables(bsdfs: list[AbstractBSDF], dtype):
+    """Group BSDFs by (class, pytree structure) and stack each group's leaves."""
+    groups: dict = {}
+    kind, slot = [], []
+    for b in bsdfs:
+        key = jax.tree_util.tree_structure(b)
+        members = groups.setdefault(key, [])
+        kind.append(list(groups).index(key))
+        slot.append(len(members))
+        members.append(b)
+
+    def stack(*leaves):
+        x = jnp.stack([jnp.asarray(v) for v in leaves])
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    tables = tuple(jax.tree_util.tree_map(stack, *members) for members in groups.values())
+    return tables, np.asarray(kind, np.int32), np.asarray(slot, np.int32)

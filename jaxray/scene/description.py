@@ -14,8 +14,10 @@ import numpy as np
 
 from .._errors import SceneError
 
-#: Material types the renderer knows. The loaders reject any other name.
-MATERIAL_TYPES = ("diffuse",)
+from ..materials.registry import DELTA_TYPES, REGISTRY, TRANSMISSIVE_TYPES, make, parameter_names
+
+#: Material types the renderer knows (``jaxray.materials.REGISTRY``). Loaders reject other names.
+MATERIAL_TYPES = tuple(sorted(REGISTRY))
 CAMERA_TYPES = ("perspective", "orthographic")
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
 INTEGRATOR_TYPES = ("path",)
@@ -23,10 +25,35 @@ INTEGRATOR_TYPES = ("path",)
 
 @dataclass(frozen=True)
 class Material:
+    """A BSDF by registry name (``jaxray.materials.make``) and plain-Python parameters.
+
+    ``reflectance`` and ``two_sided`` apply to the types that take them (diffuse, oren_nayar,
+    mirror; two_sided to every reflection model); every other parameter (``alpha``, ``eta``,
+    ``material="Au"``, ...) goes in ``params`` as sorted (name, value) pairs.
+    """
+
     type: str = "diffuse"
     reflectance: tuple[float, float, float] = (0.5, 0.5, 0.5)
     #: A one-sided BSDF (Mitsuba's default) is black seen from the back of a surface.
     two_sided: bool = False
+    params: tuple[tuple[str, object], ...] = ()
+
+    def parameters(self) -> dict:
+        names = parameter_names(self.type)
+        p = dict(self.params)
+        if "reflectance" in names:
+            p.setdefault("reflectance", self.reflectance)
+        if "two_sided" in names:
+            p.setdefault("two_sided", self.two_sided)
+        return p
+
+    def bsdf(self):
+        """The BSDF Module (parameters validated: ValueError naming the parameter)."""
+        return make(self.type, **self.parameters())
+
+    @property
+    def is_delta(self) -> bool:
+        return self.type in DELTA_TYPES
 
 
 @dataclass(frozen=True)
@@ -117,7 +144,10 @@ class Scene:
             material_types=tuple(sorted({self.materials[s.material].type for s in self.shapes})),
             has_area_lights=any(s.emission is not None for s in self.shapes),
             has_point_lights=len(self.point_lights) > 0,
-            has_specular=False,
+            has_specular=any(self.materials[s.material].is_delta for s in self.shapes),
+            has_transmission=any(
+                self.materials[s.material].type in TRANSMISSIVE_TYPES for s in self.shapes
+            ),
         )
 
     def validate(self) -> "Scene":
@@ -136,6 +166,10 @@ class Scene:
                 raise SceneError(
                     f"{where}: material {name!r} has type {m.type!r}; expected one of {MATERIAL_TYPES}"
                 )
+            try:
+                m.bsdf()
+            except ValueError as e:
+                raise SceneError(f"{where}: material {name!r}: {e}") from None
         if not (any(s.emission is not None for s in self.shapes) or self.point_lights):
             raise SceneError(f"{where}: scene has no light; expected an area emitter or a point light")
         c = self.camera
@@ -166,4 +200,7 @@ class SceneFeatures:
     material_types: tuple[str, ...]
     has_area_lights: bool
     has_point_lights: bool
+    #: Any surface with only delta lobes (mirror, smooth conductor, smooth dielectric).
     has_specular: bool
+    #: Any transmissive surface (smooth or rough dielectric).
+    has_transmission: bool = False
