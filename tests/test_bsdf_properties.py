@@ -341,7 +341,10 @@ def test_rough_dielectric_properties(name, wo, wi, u):
     if conditioned:
         ok = s2.pdf > 0
         ev_s, pdf_s = (np.asarray(x) for x in _eval_pdf(bsdf, wo, s3.wi))
-        ok3 = (s3.pdf > 0) & (pdf_s > 1e-3)
+        # (At the extremes of the warp, e.g. u = 1 - 2^-24 giving a grazing microfacet, the
+        # recomputed generalised half-vector is too ill-conditioned in float32 to compare.)
+        inner = np.all((u[:, :2] > 1e-3) & (u[:, :2] < 1 - 1e-3), axis=-1)
+        ok3 = (s3.pdf > 0) & (pdf_s > 1e-3) & inner
         np.testing.assert_allclose(pdf_s[ok3], s3.pdf[ok3], rtol=3e-3)
         np.testing.assert_allclose(
             s3.weight[ok3], ev_s[ok3] / pdf_s[ok3][:, None], rtol=5e-3, atol=1e-5
@@ -368,3 +371,45 @@ def test_rough_dielectric_white_furnace(name):
         assert a <= 1.0 + 4 * err + 2e-3, (th, a)
         if th in (0.0, 180.0):
             assert a > 0.85, (th, a)  # single scattering loses some energy
+
+
+GRADIENT_CASES = [
+    "diffuse_2s",
+    "oren_nayar_big",
+    "phong_20",
+    "blinn_phong_50",
+    "ts_0.3",
+    "ts_tiny",
+    "ggx_0",
+    "ggx_0.3",
+    "beckmann_tiny",
+    "beckmann_0.4",
+    "rd_ggx_0.3",
+    "rd_beckmann_0.5",
+    "rd_matched",
+]
+
+
+@pytest.mark.parametrize("name", GRADIENT_CASES)
+def test_parameter_gradients_are_finite(name):
+    """d eval / d params and d weight / d params are finite (parameters are array leaves that
+    optimisation can address with eqx.tree_at), including at special directions."""
+    bsdf = SMOOTH[name][0] if name in SMOOTH else ROUGH_DIELECTRIC[name][0]
+    wo = jnp.asarray(
+        np.concatenate([SPECIAL, _unit(np.random.default_rng(0).normal(size=(30, 3)))])
+    )
+    wi = jnp.asarray(
+        np.concatenate([SPECIAL[::-1], _unit(np.random.default_rng(1).normal(size=(30, 3)))])
+    )
+    u = jax.random.uniform(jax.random.key(0), (wo.shape[0], 3))
+
+    @eqx.filter_jit
+    @eqx.filter_grad
+    def grad(b):
+        ev = jax.vmap(b.eval)(wo, wi).sum()
+        w = jax.vmap(b.sample)(wo, u).weight.sum()
+        return ev + w
+
+    g = grad(bsdf)
+    for leaf in jax.tree.leaves(g):
+        assert np.all(np.isfinite(np.asarray(leaf))), (name, g)

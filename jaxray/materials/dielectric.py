@@ -139,6 +139,11 @@ class RoughDielectric(AbstractBSDF):
         f = fresnel_dielectric(dom, self.eta)[0]
         g = d.G1(wo, m) * d.G1(wi, m)
         denom = (dom + eta * dim) ** 2
+        # A vanishing generalised half-vector denominator only occurs for (nearly) index-matched
+        # refraction straight through, a delta in the limit; such pairs are reported impossible.
+        live = refl | (denom > 1e-12)
+        ok = ok & live
+        denom = jnp.where(live, denom, 1.0)
         v_r = self.specular_reflectance * (f * safe_div(dm * g, 4.0 * jnp.abs(cos_o)))
         factor = jnp.where(self.importance, eta * eta, 1.0)
         v_t = self.specular_transmittance * (

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .base import AbstractBSDF, BSDFSample, as_bool, as_float, safe_div, side_scale
-from .fresnel import fresnel_conductor, reflect_about
+from .fresnel import _safe_sqrt, fresnel_conductor, reflect_about
 
 ALPHA_MIN = 1e-4
 
@@ -80,10 +80,14 @@ class Beckmann(AbstractMicrofacetDistribution):
 
     def D(self, m):
         a = self._a()
-        c2 = m[2] * m[2]
-        e = safe_div((m[0] / a) ** 2 + (m[1] / a) ** 2, c2)
-        d = safe_div(jnp.exp(-e), jnp.pi * a * a * c2 * c2)
-        return jnp.where((m[2] > 0) & (d * m[2] > 1e-20), d, 0.0)
+        # Below cos = 1e-4 the exponential underflows for any alpha <= 1e3; evaluating there at a
+        # stand-in cosine keeps gradients finite (1/cos^8 would overflow float32).
+        live = m[2] > 1e-4
+        c = jnp.where(live, m[2], 1.0)
+        c2 = c * c
+        e = ((m[0] / a) ** 2 + (m[1] / a) ** 2) / c2
+        d = jnp.exp(-e) / (jnp.pi * a * a * c2 * c2)
+        return jnp.where(live & (d * c > 1e-20), d, 0.0)
 
     def G1(self, v, m):
         t2a2, _xy = self._tan2_alpha2(v)
@@ -97,9 +101,9 @@ class Beckmann(AbstractMicrofacetDistribution):
 
     def sample(self, wo, u):
         a = self._a()
-        tan2 = -a * a * jnp.log1p(-jnp.minimum(u[0], 1.0 - 1e-7))
-        cos_t = 1.0 / jnp.sqrt(1.0 + tan2)
-        sin_t = jnp.sqrt(jnp.maximum(0.0, 1.0 - cos_t * cos_t))
+        tan_t = a * _safe_sqrt(-jnp.log1p(-jnp.minimum(u[0], 1.0 - 1e-7)))
+        cos_t = 1.0 / jnp.sqrt(1.0 + tan_t * tan_t)
+        sin_t = tan_t * cos_t
         phi = 2.0 * jnp.pi * u[1]
         return jnp.stack([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t])
 
@@ -133,8 +137,9 @@ class GGX(AbstractMicrofacetDistribution):
         a = self._a()
         # Heitz 2018, "Sampling the GGX distribution of visible normals"; wo on the upper side.
         v = jnp.stack([a * wo[0], a * wo[1], jnp.maximum(wo[2], 0.0)])
-        lv = jnp.sqrt(jnp.sum(v * v))
-        v = jnp.where(lv > 0, v / jnp.where(lv > 0, lv, 1.0), jnp.array([0.0, 0.0, 1.0], wo.dtype))
+        lv2 = jnp.sum(v * v)
+        lv = jnp.sqrt(jnp.where(lv2 > 0, lv2, 1.0))
+        v = jnp.where(lv2 > 0, v / lv, jnp.array([0.0, 0.0, 1.0], wo.dtype))
         lensq = v[0] * v[0] + v[1] * v[1]
         inv = jnp.where(lensq > 0, 1.0 / jnp.sqrt(jnp.where(lensq > 0, lensq, 1.0)), 0.0)
         t1 = jnp.where(
@@ -148,8 +153,8 @@ class GGX(AbstractMicrofacetDistribution):
         p1 = r * jnp.cos(phi)
         p2 = r * jnp.sin(phi)
         s = 0.5 * (1.0 + v[2])
-        p2 = (1.0 - s) * jnp.sqrt(jnp.maximum(0.0, 1.0 - p1 * p1)) + s * p2
-        nh = p1 * t1 + p2 * t2 + jnp.sqrt(jnp.maximum(0.0, 1.0 - p1 * p1 - p2 * p2)) * v
+        p2 = (1.0 - s) * _safe_sqrt(1.0 - p1 * p1) + s * p2
+        nh = p1 * t1 + p2 * t2 + _safe_sqrt(1.0 - p1 * p1 - p2 * p2) * v
         m = jnp.stack([a * nh[0], a * nh[1], jnp.maximum(nh[2], 1e-7)])
         return m / jnp.sqrt(jnp.sum(m * m))
 
