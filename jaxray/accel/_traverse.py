@@ -184,31 +184,39 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             out_t = st.out_t.at[widx].set(jnp.where(hit, ln.tbest, jnp.inf), mode="drop")
             out_prim = st.out_prim.at[widx].set(jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop")
             out_uv = st.out_uv.at[widx].set(ln.row, mode="drop")
-        fin_i = fin.astype(jnp.int32)
-        q = st.head + jnp.cumsum(fin_i, dtype=jnp.int32) - 1
-        take = fin & (q < n_active)
-        rid_new = perm.at[jnp.clip(q, 0, R - 1)].get(mode="promise_in_bounds")
-        o = o_all.at[rid_new].get(mode="promise_in_bounds")
-        d = d_all.at[rid_new].get(mode="promise_in_bounds")
-        tm = tm_all.at[rid_new].get(mode="promise_in_bounds")
+        # new rays for at most K finished lanes per step (compacted: the gathers and ray setup
+        # run on K slots, not on every lane); the others stay idle until the next step
+        rank = jnp.cumsum(fin, dtype=jnp.int32) - 1
+        n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - st.head), 0, K)
+        take = fin & (rank < n_take)
+        slot_lane = jnp.zeros((K,), jnp.int32).at[jnp.where(take, rank, K)].set(
+            lane_ix.astype(jnp.int32), mode="drop"
+        )
+        live = jnp.arange(K) < n_take
+        idx = jnp.where(live, slot_lane, P)
+        rid_s = perm.at[jnp.clip(st.head + jnp.arange(K), 0, R - 1)].get(mode="promise_in_bounds")
+        o = o_all.at[rid_s].get(mode="promise_in_bounds")
+        d = d_all.at[rid_s].get(mode="promise_in_bounds")
+        tm = tm_all.at[rid_s].get(mode="promise_in_bounds")
         sl = jax.vmap(slab_ray)(o, d)
         fr = jax.vmap(ray_frame)(o, d)
-        sel = lambda new, old: tuple(jnp.where(take, new[:, c], old[c]) for c in range(3))
+        put = lambda old, new: old.at[idx].set(new.astype(old.dtype), mode="drop")
+        put3 = lambda old, new: tuple(put(old[c], new[:, c]) for c in range(3))
         ln = _Lanes(
-            rid=jnp.where(take, rid_new, jnp.where(fin, -1, ln.rid)),
-            cur=jnp.where(take, 0, ln.cur).astype(idt),
-            sp=jnp.where(take, 0, ln.sp),
+            rid=put(jnp.where(fin, -1, ln.rid), rid_s),
+            cur=put(ln.cur, jnp.zeros((K,), idt)),
+            sp=put(ln.sp, jnp.zeros((K,), jnp.int32)),
             stack=ln.stack,
-            o=sel(o, ln.o),
-            inv_d=sel(sl.inv_d, ln.inv_d),
-            k=sel(fr.k, ln.k),
-            s=sel(fr.s, ln.s),
-            tmax=jnp.where(take, tm, ln.tmax),
-            tbest=jnp.where(take, tm, ln.tbest),
-            prim=jnp.where(take, BIG, ln.prim).astype(idt),
+            o=put3(ln.o, o),
+            inv_d=put3(ln.inv_d, sl.inv_d),
+            k=put3(ln.k, fr.k),
+            s=put3(ln.s, fr.s),
+            tmax=put(ln.tmax, tm),
+            tbest=put(ln.tbest, tm),
+            prim=put(ln.prim, jnp.full((K,), BIG, idt)),
             row=ln.row,
         )
-        return _State(ln, st.head + jnp.sum(fin_i, dtype=jnp.int32), st.iters, out_t, out_prim, out_uv)
+        return _State(ln, st.head + n_take, st.iters, out_t, out_prim, out_uv)
 
     def node_phase(ln: _Lanes):
         is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
@@ -248,7 +256,8 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         st = refill(st)
         if "count_node" in _SKIP:
             st = st._replace(iters=st.iters + jnp.sum((st.lanes.cur >= 0) & (st.lanes.cur < n_inner), dtype=jnp.int32))
-        st = st._replace(lanes=node_phase(st.lanes))
+        for _ in range(bvh.node_steps):
+            st = st._replace(lanes=node_phase(st.lanes))
         return st
 
     def body(st):

@@ -28,11 +28,11 @@ class Hits(NamedTuple):
 class AbstractAccel(eqx.Module):
     """A ray-triangle acceleration structure.
 
-    Concrete accels carry ``stats`` (a static, hashable tuple of ``(name, value)`` pairs readable as
-    ``dict(accel.stats)`` on the host) and report ``nbytes``, the total bytes of their arrays.
+    Concrete accels carry ``stats`` (a static dict of host-side build statistics that does not take
+    part in jit cache keys) and report ``nbytes``, the total bytes of their arrays.
     """
 
-    stats: eqx.AbstractVar[tuple]
+    stats: eqx.AbstractVar[dict]
 
     @property
     @abc.abstractmethod

@@ -3,15 +3,16 @@ nodes at once) and persistent-lane traversal on the device.
 
 Layout (structure of arrays, flat, sentinel-terminated):
 
-* ``nodes`` (n_inner, 16) float: row ``i`` holds the boxes of BOTH children of inner node ``i``
+* ``nodes`` (n_rows, 16) float (``n_rows`` >= ``n_inner``, bucketed; padding rows are empty):
+  row ``i`` holds the boxes of BOTH children of inner node ``i``
   (``lo_a, hi_a, lo_b, hi_b``, 12 values) and the two child references bit-cast into the float
   row (cols 12, 13), so one gather of one 64-byte row is one node visit ("test both children's
   boxes, push far, go near"). A child reference ``r >= 0`` is an inner node; ``r < 0`` is a leaf
-  ``~r = start << leaf_bits | (count - 1)`` over rows of ``tris``; ``r == n_inner`` (sentinel) is
+  ``~r = start << leaf_bits | (count - 1)`` over rows of ``tris``; ``r == n_rows`` (sentinel) is
   an empty child with an empty box.
-* ``tris`` (n_tris + leaf_size, 10) float: triangles pre-gathered in leaf order, ``v0, v1, v2``
-  and the original face id bit-cast in col 9; padded by one leaf block so a leaf is always read as a
-  fixed ``leaf_size`` block (masked by its count).
+* ``tris`` (>= n_tris + leaf_size, 10) float: triangles pre-gathered in leaf order, ``v0, v1, v2``
+  and the original face id bit-cast in col 9; padded by at least one leaf block so a leaf is always
+  read as a fixed ``leaf_size`` block (masked by its count).
 
 Faces of exactly zero area (or with non-finite vertices) are dropped at build: they can never be hit.
 """
@@ -57,6 +58,14 @@ def _half_area(lo, hi):
     e = np.maximum(hi - lo, 0.0)
     e = np.where(np.isfinite(e), e, 0.0)
     return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
+
+
+def _capacity(n: int, minimum: int) -> int:
+    """Round a row count up to a bucket (>= minimum, at most ~12.5% padding), so meshes of similar
+    size give identical array shapes and share compiled traversal code."""
+    n = max(int(n), minimum)
+    step = max(minimum, 1 << max(0, n.bit_length() - 4))
+    return -(-n // step) * step
 
 
 def _segment_bounds(lo, hi, offsets):
@@ -191,6 +200,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         is_inner[0] = True
     inner = np.nonzero(is_inner)[0]  # BFS order; root first
     n_inner = len(inner)
+    n_rows = _capacity(n_inner, 64)  # padded row count = the sentinel "no node" index
     inner_index = np.full(len(start), -1, np.int64)
     inner_index[inner] = np.arange(n_inner)
     idt = _int_for(fdt)
@@ -198,27 +208,27 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     def ref_of(b):
         leaf_ref = ~((start[b] << leaf_bits) | np.maximum(count[b] - 1, 0))
         r = np.where(left[b] >= 0, inner_index[b], leaf_ref)
-        return np.where(count[b] == 0, n_inner, r)
+        return np.where(count[b] == 0, n_rows, r)
 
     empty = np.concatenate([np.full(3, np.inf), np.full(3, -np.inf)])
     if n <= leaf_size:
         a_box = np.concatenate([nlo[0], nhi[0]])[None] if n else empty[None]
         b_box = empty[None]
-        a_ref = np.array([~(0 << leaf_bits | max(n - 1, 0)) if n else n_inner])
-        b_ref = np.array([n_inner])
+        a_ref = np.array([~(0 << leaf_bits | max(n - 1, 0)) if n else n_rows])
+        b_ref = np.array([n_rows])
     else:
         la, rb = left[inner], right[inner]
         a_box = np.concatenate([nlo[la], nhi[la]], axis=1)
         b_box = np.concatenate([nlo[rb], nhi[rb]], axis=1)
         a_ref, b_ref = ref_of(la), ref_of(rb)
     refs = np.stack([a_ref, b_ref, np.zeros_like(a_ref), np.zeros_like(a_ref)], axis=1).astype(idt)
-    nodes = np.concatenate(
-        [a_box.astype(fdt), b_box.astype(fdt), refs.view(fdt)], axis=1
-    )  # (n_inner, 16)
-    assert nodes.shape == (n_inner, 16)
+    nodes = np.empty((n_rows, 16), fdt)
+    nodes[:] = np.concatenate([empty, empty, np.zeros(4)]).astype(fdt)  # padding rows: empty boxes
+    nodes[:, 12:16] = np.array([n_rows, n_rows, 0, 0], idt).view(fdt)
+    nodes[:n_inner] = np.concatenate([a_box.astype(fdt), b_box.astype(fdt), refs.view(fdt)], axis=1)
 
     prim = keep[order].astype(idt)
-    tris = np.zeros((n + leaf_size, 10), fdt)
+    tris = np.zeros((_capacity(n + leaf_size, 256), 10), fdt)
     tris[:n, :9] = tri[order].reshape(n, 9)
     tris[:n, 9] = prim.view(fdt)
 
@@ -241,7 +251,23 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         mean_leaf_fill=float(count[leaves].mean()) if leaves.any() else 0.0,
         build_time_s=time.perf_counter() - t_start,
     )
-    return dict(nodes=nodes, tris=tris, leaf_bits=leaf_bits, stack_size=depth + 2, stats=stats)
+    stack = max(16, -(-(depth + 2) // 8) * 8)  # bucketed: fewer distinct compiled shapes
+    return dict(nodes=nodes, tris=tris, leaf_bits=leaf_bits, stack_size=stack, stats=stats)
+
+
+class BuildStats(dict):
+    """Host-side build statistics (a dict). Informational only: every instance compares equal and
+    hashes alike, so two BVHs with the same array shapes share compiled code under ``jit`` even
+    though their statistics differ."""
+
+    def __eq__(self, other):
+        return isinstance(other, BuildStats)
+
+    def __ne__(self, other):
+        return not self.__eq__(other)
+
+    def __hash__(self):
+        return 0
 
 
 class BVH(AbstractAccel):
@@ -250,8 +276,10 @@ class BVH(AbstractAccel):
     Static settings: ``leaf_size``, ``leaf_bits``, ``stack_size`` (max depth + 2, measured at build,
     so the stack can never overflow), ``lanes`` (persistent-lane pool size), ``steps`` (traversal
     steps per while-loop iteration), ``leaf_lanes`` (slots for
-    leaf tests per step; 0 = lanes // 8). ``stats`` is a static tuple of ``(name, value)``: node/leaf
-    counts, depth, SAH cost, build time; ``dict(bvh.stats)``.
+    leaf tests per step; 0 = lanes // 8), ``node_steps``
+    (inner-node visits per step, 2). ``stats`` is a static tuple of ``(name, value)``: node/leaf
+    counts, depth, SAH cost, build time, bytes; a :class:`BuildStats` dict (``bvh.stats["sah_cost"]``),
+    excluded from jit cache keys.
     """
 
     nodes: Float[Array, "n_inner 16"]
@@ -262,7 +290,8 @@ class BVH(AbstractAccel):
     lanes: int = eqx.field(static=True)
     steps: int = eqx.field(static=True)
     leaf_lanes: int = eqx.field(static=True)
-    stats: tuple = eqx.field(static=True)
+    node_steps: int = eqx.field(static=True)
+    stats: BuildStats = eqx.field(static=True)
 
     @property
     def nbytes(self) -> int:
@@ -280,7 +309,7 @@ class BVH(AbstractAccel):
 
 
 def build_bvh(
-    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0
+    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=2
 ) -> BVH:
     """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options."""
     arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins)
@@ -296,5 +325,6 @@ def build_bvh(
         lanes=int(lanes),
         steps=int(steps),
         leaf_lanes=int(leaf_lanes),
-        stats=tuple(sorted(stats.items())),
+        node_steps=int(node_steps),
+        stats=BuildStats(stats),
     )
