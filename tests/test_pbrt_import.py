@@ -151,10 +151,17 @@ def test_bitterli_render_agrees_with_tungsten(bitterli):
 @pytest.mark.data
 @pytest.mark.slow
 def test_bitterli_render_agrees_with_tungsten_128():
+    """128x128, 1024 spp (about 12 min on 2 cores): measured 61.9 dB (seed 0). About 95% of the remaining
+    squared error lies on the light and the pixel rows next to it: Tungsten (and the file's
+    ``PixelFilter "triangle"``) spread the light's edges with a 1-pixel tent at 1024x1024, jaxray
+    box-filters (Mitsuba with a box filter: 62.7 dB at 1024 spp; with a tent at 1024x1024,
+    downsampled: 70.6 dB). Run with ``pytest -m slow -s -k tungsten_128`` to see the numbers."""
     bitterli = jdata.require_data(*BITTERLI, "scene-v4.pbrt")
     img, ref, psnr = _render_vs_tungsten(bitterli, 128, 1024)
-    np.testing.assert_allclose(img.mean((0, 1)), ref.mean((0, 1)), rtol=0.01)
-    assert psnr > 40.0, psnr
+    print(f"PSNR vs TungstenRender.exr at 128x128, 1024 spp: {psnr:.2f} dB; mean ratio "
+          f"{np.round(img.mean((0, 1)) / ref.mean((0, 1)), 4)}")  # fmt: skip
+    np.testing.assert_allclose(img.mean((0, 1)), ref.mean((0, 1)), rtol=0.005)
+    assert psnr > 59.0, psnr
 
 
 @pytest.mark.data
