@@ -342,19 +342,45 @@ def _lookat(d: Mapping, at: _At) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------- sections
 def _material(d: Any, at: _At) -> Material:
+    """A material mapping: ``type`` (a ``jaxray.materials`` registry name, default diffuse) and that
+    type's parameters, each checked by the registry (range, kind) and reported at its own key."""
+    from ..materials.registry import make, parameter_names
+
     d = _mapping(d, at, "a material mapping {type: diffuse, reflectance: [r, g, b]}")
-    _check_keys(d, ("type", "reflectance", "two_sided"), at)
     typ = d.get("type", "diffuse")
     if typ not in MATERIAL_TYPES:
         raise at.key(d, "type").error(
-            f"unknown material type {_show(typ)}; {_suggest(typ, MATERIAL_TYPES)}"
+            f"unknown material type {_show(typ)}; {_suggest(str(typ), MATERIAL_TYPES)}"
             f"expected one of {', '.join(MATERIAL_TYPES)}"
         )
-    refl = _vec3(
-        d.get("reflectance", 0.5), at.key(d, "reflectance"), lo=0.0, hi=1.0, allow_scalar=True
-    )
-    two = _bool(d.get("two_sided", False), at.key(d, "two_sided"))
-    return Material(type=typ, reflectance=refl, two_sided=two)
+    names = parameter_names(typ)
+    _check_keys(d, ("type", *names), at)
+    params = {}
+    for name in names:
+        if name not in d:
+            continue
+        value = _plain(d[name])
+        if name == "two_sided":
+            value = _bool(value, at.key(d, name))
+        elif name == "reflectance":
+            value = _vec3(value, at.key(d, name), lo=0.0, hi=1.0, allow_scalar=True)
+        try:
+            make(typ, **{name: value})
+        except ValueError as e:
+            raise at.key(d, name).error(str(e)) from None
+        params[name] = value
+    try:
+        make(typ, **params)
+    except ValueError as e:
+        raise at.error(str(e)) from None
+    refl = params.pop("reflectance", (0.5, 0.5, 0.5))
+    two = params.pop("two_sided", False)
+    return Material(type=typ, reflectance=tuple(refl), two_sided=two,
+                    params=tuple(sorted((k, _freeze(v)) for k, v in params.items())))
+
+
+def _freeze(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v
 
 
 def _emitter(d: Any, at: _At) -> tuple[float, float, float]:
