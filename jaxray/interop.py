@@ -14,9 +14,9 @@
 * a ``path`` integrator (``max_depth``, ``rr_depth``).
 
 ``unsupported`` lists, as readable strings, every part of the scene that was *not* exported
-faithfully (a material type other than diffuse, an unknown camera or integrator type, a field added
-to the scene description after this module was written and set to a non-default value): nothing is
-dropped silently. A non-diffuse material is exported as Mitsuba's default diffuse (0.5) so the
+faithfully (a material type other than diffuse -- the BSDF library's other types have no export
+yet --, an unknown camera or integrator type, a field added to the scene description after this
+module was written and set to a non-default value): nothing is dropped silently. A non-diffuse material is exported as Mitsuba's default diffuse (0.5) so the
 geometry still renders. Camera conventions need no conversion: jaxray's camera space is Mitsuba's.
 
 A Mitsuba variant must be set (``mi.set_variant``) before calling; when none is, ``scalar_rgb`` is
@@ -47,7 +47,7 @@ _KNOWN_FIELDS: dict[type, set[str]] = {
         "source",
     },
     Shape: {"name", "vertices", "faces", "material", "emission"},
-    Material: {"type", "reflectance", "two_sided"},
+    Material: {"type", "reflectance", "two_sided", "params"},
     PointLight: {"position", "intensity"},
     Camera: {
         "type",
@@ -103,14 +103,20 @@ def _rgb(c) -> dict:
 def _bsdf_dict(name: str, m: Material, unsupported: list[str]) -> dict:
     _unknown_fields(m, f"materials[{name!r}]", unsupported)
     if m.type == "diffuse":
-        inner = {"type": "diffuse", "reflectance": _rgb(m.reflectance)}
+        p = dict(m.parameters()) if hasattr(m, "parameters") else {}
+        refl = p.pop("reflectance", m.reflectance)
+        two_sided = bool(p.pop("two_sided", m.two_sided))
+        for k, v in sorted(p.items()):
+            unsupported.append(f"materials[{name!r}]: diffuse parameter {k}={v!r} not exported")
+        inner = {"type": "diffuse", "reflectance": _rgb(np.broadcast_to(refl, (3,)))}
     else:
+        two_sided = m.two_sided
         unsupported.append(
             f"materials[{name!r}]: type {m.type!r} has no Mitsuba export yet; "
             "exported as diffuse 0.5"
         )
         inner = {"type": "diffuse", "reflectance": _rgb((0.5, 0.5, 0.5))}
-    return {"type": "twosided", "bsdf": inner} if m.two_sided else inner
+    return {"type": "twosided", "bsdf": inner} if two_sided else inner
 
 
 def _sensor_dict(scene: Scene, unsupported: list[str]) -> dict:

@@ -186,6 +186,7 @@ def test_unsupported_parts_are_listed_not_dropped():
     )
     d, unsupported = to_mitsuba(scene)
     text = "\n".join(unsupported)
+    assert "materials['grey']" in text
     assert "materials['grey']: type 'dielectric'" in text
     assert "materials['grey'].roughness = 0.3" in text
     assert "integrator.type 'photon'" in text
@@ -207,3 +208,17 @@ def test_names_become_unique_mitsuba_ids():
     d, _ = to_mitsuba(scene)
     assert {"lamp_1_x", "lamp_1_x_1"} <= set(d)
     assert len(mi.load_dict(d).shapes()) == 2
+
+
+def test_diffuse_parameters_from_params_are_used():
+    cam = Camera(to_world=np.eye(4), width=4, height=4)
+    mat = Material("diffuse", params=(("reflectance", (0.2, 0.3, 0.4)), ("two_sided", True)))
+    d, unsupported = to_mitsuba(_lamp_scene(cam).replace(materials={"grey": mat}))
+    assert unsupported == []
+    params = mi.traverse(d["back"])
+    np.testing.assert_allclose(np.asarray(params["bsdf.brdf_0.reflectance.value"]), [0.2, 0.3, 0.4])
+    eta = Material("dielectric", params=(("eta", 1.5),))
+    _, unsupported = to_mitsuba(_lamp_scene(cam).replace(materials={"grey": eta}))
+    assert unsupported == [
+        "materials['grey']: type 'dielectric' has no Mitsuba export yet; exported as diffuse 0.5"
+    ]
