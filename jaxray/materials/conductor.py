@@ -108,8 +108,10 @@ class RoughConductor(AbstractBSDF):
     ``sample_visible=True``, or :class:`~jaxray.materials.microfacet.Beckmann`, sampled by
     ``D cos`` like ``sample_visible=False``); tables must hold one distribution class.
 
-    Parameters: ``distribution`` (a distribution Module) or ``alpha`` + ``distribution_name``
-    via :func:`jaxray.materials.make`; ``eta``, ``k``, ``specular_reflectance``, ``two_sided``."""
+    Parameters: ``distribution`` (a distribution Module; ``make("roughconductor", ...)`` takes
+    ``distribution="ggx"|"beckmann"`` and ``alpha``), ``eta`` (RGB >= 0), ``k`` (RGB >= 0),
+    ``specular_reflectance`` (RGB in [0, 1]), ``two_sided``. Defaults: GGX(0.1), eta = 0,
+    k = 1 (a perfect mirror's Fresnel term, Mitsuba's default)."""
 
     distribution: AbstractMicrofacetDistribution
     eta: Float[Array, "3"]

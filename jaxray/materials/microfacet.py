@@ -228,8 +228,3 @@ class TorranceSparrow(AbstractBSDF):
             delta=jnp.asarray(False),
             eta=jnp.ones((), wi.dtype),
         )
-
-
-def microfacet_reflection_pdf(dist: AbstractMicrofacetDistribution, wo, wi) -> Float[Array, ""]:
-    """Density of ``reflect(wo about dist.sample(wo, u))``: ``pdf_m(h) / (4 wo.h)``; front side."""
-    return _microfacet_reflection_pdf(dist, wo, wi)
