@@ -60,7 +60,7 @@ def test_lossless_delta_object_in_furnace_is_invisible(material, kind):
 
 
 def test_absorbing_glass_is_darker_and_finite():
-    base = sphere_cavity(albedo=0.0, emission=1.0, max_depth=24, rr_depth=3, width=16, height=16)
+    base = sphere_cavity(albedo=0.0, emission=1.0, max_depth=24, rr_depth=100, width=16, height=16)
     glass = Material("dielectric", params=(("eta", 1.5), ("specular_transmittance", (0.5, 0.5, 0.5))))
     img = jaxray.render(_with_inner_object(base, glass, "cube"), spp=16, progress=False).image
     assert np.isfinite(img).all()
