@@ -24,10 +24,16 @@ def build_scene(vertices: np.ndarray, faces: np.ndarray):
     structure); filling the mesh buffers is done before the clock starts.
     """
     mi, dr = load()
-    mesh = mi.Mesh("mesh", len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
+    mesh = mi.Mesh(
+        "mesh", len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False
+    )
     params = mi.traverse(mesh)
-    params["vertex_positions"] = dr.ravel(mi.Point3f(*[np.ascontiguousarray(vertices[:, i], np.float32) for i in range(3)]))
-    params["faces"] = dr.ravel(mi.Vector3u(*[np.ascontiguousarray(faces[:, i], np.uint32) for i in range(3)]))
+    params["vertex_positions"] = dr.ravel(
+        mi.Point3f(*[np.ascontiguousarray(vertices[:, i], np.float32) for i in range(3)])
+    )
+    params["faces"] = dr.ravel(
+        mi.Vector3u(*[np.ascontiguousarray(faces[:, i], np.uint32) for i in range(3)])
+    )
     params.update()
     dr.eval()
     dr.sync_thread()
@@ -53,7 +59,7 @@ def _rays(o, d, tmax=None):
 def time_intersect(scene, o, d, reps=3):
     """Best-of-``reps`` seconds for ``scene.ray_intersect`` on the rays (after a warm-up that
     compiles the kernel), plus (t, prim) as numpy. Mitsuba wants unit directions: pass them."""
-    mi, dr = load()
+    _mi, dr = load()
     ray = _rays(o, d)
     best = np.inf
     for _ in range(reps + 1):
@@ -69,7 +75,7 @@ def time_intersect(scene, o, d, reps=3):
 
 
 def time_occluded(scene, o, d, tmax, reps=3):
-    mi, dr = load()
+    _mi, dr = load()
     ray = _rays(o, d, tmax)
     best = np.inf
     for _ in range(reps + 1):
@@ -85,5 +91,5 @@ def thread_count():
     _, dr = load()
     try:
         return int(dr.thread_count())
-    except Exception:  # pragma: no cover - older drjit
+    except AttributeError:  # pragma: no cover - older drjit
         return -1

@@ -25,12 +25,12 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import trimesh  # noqa: E402
+import jax
+import jax.numpy as jnp
+import trimesh
 
-import jaxray  # noqa: E402,F401  (sets up host devices before JAX initialises)
-from jaxray.accel import (  # noqa: E402
+import jaxray  # noqa: F401  (sets up host devices before JAX initialises)
+from jaxray.accel import (
     build_accel,
     intersect_brute,
     intersect_sharded,
@@ -39,7 +39,7 @@ from jaxray.accel import (  # noqa: E402
 )
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-import _mitsuba_peer as peer  # noqa: E402
+import _mitsuba_peer as peer
 
 
 def _unit(v):
@@ -58,14 +58,17 @@ def make_rays(V, seed=0, width=512, n_incoherent=262144):
     px = (np.arange(width) + 0.5) / width * 2 - 1
     ys, xs = np.meshgrid(-px, px, indexing="ij")
     dc = np.stack([xs * half[0] * 1.02, ys * half[1] * 1.02, -np.full_like(xs, dist + half[2])], -1)
-    coherent = (np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32), _unit(dc.reshape(-1, 3)))
+    coherent = (
+        np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32),
+        _unit(dc.reshape(-1, 3)),
+    )
     u = _unit(rng.normal(size=(n_incoherent, 3)))
     oi = (c + u * r * rng.random((n_incoherent, 1)) ** (1 / 3)).astype(np.float32)
     incoherent = (oi, _unit(rng.normal(size=(n_incoherent, 3))))
     light = c + np.array([0.3 * r, 2.0 * r, 1.0 * r])
     to_l = light - oi
     shadow = (oi, _unit(to_l), np.linalg.norm(to_l, axis=1).astype(np.float32))
-    return dict(coherent=coherent, incoherent=incoherent, shadow=shadow)
+    return {"coherent": coherent, "incoherent": incoherent, "shadow": shadow}
 
 
 def time_jax(fn, *args, reps=3):
@@ -84,14 +87,14 @@ def agreement(t_a, p_a, t_b, p_b):
     ha, hb = np.isfinite(t_a), np.isfinite(t_b)
     both = ha & hb
     rel = np.abs(t_a[both] - t_b[both]) / np.maximum(np.abs(t_b[both]), 1e-30)
-    return dict(
-        n=int(len(t_a)),
-        hit_miss_agree=float(np.mean(ha == hb)),
-        n_hit_miss_disagree=int(np.sum(ha != hb)),
-        prim_agree_on_hits=float(np.mean(p_a[both] == p_b[both])) if both.any() else 1.0,
-        max_rel_t_err=float(rel.max()) if both.any() else 0.0,
-        p999_rel_t_err=float(np.quantile(rel, 0.999)) if both.any() else 0.0,
-    )
+    return {
+        "n": len(t_a),
+        "hit_miss_agree": float(np.mean(ha == hb)),
+        "n_hit_miss_disagree": int(np.sum(ha != hb)),
+        "prim_agree_on_hits": float(np.mean(p_a[both] == p_b[both])) if both.any() else 1.0,
+        "max_rel_t_err": float(rel.max()) if both.any() else 0.0,
+        "p999_rel_t_err": float(np.quantile(rel, 0.999)) if both.any() else 0.0,
+    }
 
 
 def main(argv=None):
@@ -100,7 +103,9 @@ def main(argv=None):
     ap.add_argument("--data", default=os.environ.get("JAXRAY_DATA", "/work/shared/data"))
     ap.add_argument("--lanes", type=int, default=2048)
     ap.add_argument("--leaf-size", type=int, default=4)
-    ap.add_argument("--oracle-rays", type=int, default=4096, help="rays per set checked by brute force")
+    ap.add_argument(
+        "--oracle-rays", type=int, default=4096, help="rays per set checked by brute force"
+    )
     ap.add_argument("--skip-subdivided", action="store_true")
     args = ap.parse_args(argv)
 
@@ -108,17 +113,17 @@ def main(argv=None):
     m = trimesh.load(path, process=False)
     V = np.asarray(m.vertices, np.float32)
     F = np.asarray(m.faces, np.int64)
-    res = dict(
-        mesh=dict(path=str(path), n_triangles=int(len(F)), n_vertices=int(len(V))),
-        machine=dict(
-            cpu_count=os.cpu_count(),
-            jax_devices=[str(d) for d in jax.devices()],
-            jax=jax.__version__,
-            platform=platform.platform(),
-            load_avg_at_start=list(os.getloadavg()),
-        ),
-        settings=dict(lanes=args.lanes, leaf_size=args.leaf_size),
-    )
+    res = {
+        "mesh": {"path": str(path), "n_triangles": len(F), "n_vertices": len(V)},
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "jax_devices": [str(d) for d in jax.devices()],
+            "jax": jax.__version__,
+            "platform": platform.platform(),
+            "load_avg_at_start": list(os.getloadavg()),
+        },
+        "settings": {"lanes": args.lanes, "leaf_size": args.leaf_size},
+    }
 
     # ---------------------------------------------------------------- build
     build_accel(V, F, lanes=args.lanes, leaf_size=args.leaf_size)  # warm numpy paths
@@ -129,14 +134,14 @@ def main(argv=None):
     scene, mi_build2 = peer.build_scene(V, F)
     mi_build = min(mi_build, mi_build2)
     st = dict(bvh.stats)
-    res["build"] = dict(
-        jaxray_s=jx_build,
-        mitsuba_s=mi_build,
-        ratio_jaxray_over_mitsuba=jx_build / mi_build,
-        bytes_per_triangle=st["bytes_per_triangle"],
-        jaxray_stats=st,
-        mitsuba_threads=peer.thread_count(),
-    )
+    res["build"] = {
+        "jaxray_s": jx_build,
+        "mitsuba_s": mi_build,
+        "ratio_jaxray_over_mitsuba": jx_build / mi_build,
+        "bytes_per_triangle": st["bytes_per_triangle"],
+        "jaxray_stats": st,
+        "mitsuba_threads": peer.thread_count(),
+    }
 
     # ---------------------------------------------------------------- traversal
     rays = make_rays(V)
@@ -151,18 +156,18 @@ def main(argv=None):
         ht, hp = np.asarray(h.t), np.asarray(h.prim)
         sub = np.random.default_rng(1).choice(len(o), size=min(k, len(o)), replace=False)
         b = intersect_brute(V, F, o[sub], d[sub])
-        res[name] = dict(
-            n_rays=int(len(o)),
-            hit_fraction=float(np.mean(hp >= 0)),
-            jaxray_s=jt,
-            jaxray_compile_s=jc,
-            jaxray_mrays_s=len(o) / jt / 1e6,
-            mitsuba_s=mt,
-            mitsuba_mrays_s=len(o) / mt / 1e6,
-            ratio_jaxray_over_mitsuba=(len(o) / jt) / (len(o) / mt),
-            vs_mitsuba=agreement(ht, hp, m_t, m_p),
-            vs_brute_subset=agreement(ht[sub], hp[sub], np.asarray(b.t), np.asarray(b.prim)),
-        )
+        res[name] = {
+            "n_rays": len(o),
+            "hit_fraction": float(np.mean(hp >= 0)),
+            "jaxray_s": jt,
+            "jaxray_compile_s": jc,
+            "jaxray_mrays_s": len(o) / jt / 1e6,
+            "mitsuba_s": mt,
+            "mitsuba_mrays_s": len(o) / mt / 1e6,
+            "ratio_jaxray_over_mitsuba": (len(o) / jt) / (len(o) / mt),
+            "vs_mitsuba": agreement(ht, hp, m_t, m_p),
+            "vs_brute_subset": agreement(ht[sub], hp[sub], np.asarray(b.t), np.asarray(b.prim)),
+        }
     o, d, tm = rays["shadow"]
     tm_j = jnp.asarray(tm * (1 - 1e-4))
     jt, jc, occ = time_jax(f_occ, bvh, jnp.asarray(o), jnp.asarray(d), tm_j)
@@ -170,18 +175,18 @@ def main(argv=None):
     occ = np.asarray(occ)
     sub = np.random.default_rng(2).choice(len(o), size=min(k, len(o)), replace=False)
     ob = np.asarray(occluded_brute(V, F, o[sub], d[sub], np.asarray(tm_j)[sub]))
-    res["shadow"] = dict(
-        n_rays=int(len(o)),
-        occluded_fraction=float(occ.mean()),
-        jaxray_s=jt,
-        jaxray_compile_s=jc,
-        jaxray_mrays_s=len(o) / jt / 1e6,
-        mitsuba_s=mt,
-        mitsuba_mrays_s=len(o) / mt / 1e6,
-        ratio_jaxray_over_mitsuba=mt / jt,
-        agree_vs_mitsuba=float(np.mean(occ == m_occ)),
-        agree_vs_brute_subset=float(np.mean(occ[sub] == ob)),
-    )
+    res["shadow"] = {
+        "n_rays": len(o),
+        "occluded_fraction": float(occ.mean()),
+        "jaxray_s": jt,
+        "jaxray_compile_s": jc,
+        "jaxray_mrays_s": len(o) / jt / 1e6,
+        "mitsuba_s": mt,
+        "mitsuba_mrays_s": len(o) / mt / 1e6,
+        "ratio_jaxray_over_mitsuba": mt / jt,
+        "agree_vs_mitsuba": float(np.mean(occ == m_occ)),
+        "agree_vs_brute_subset": float(np.mean(occ[sub] == ob)),
+    }
 
     # ---------------------------------------------------------------- subdivided build
     if not args.skip_subdivided:
@@ -195,16 +200,16 @@ def main(argv=None):
         del scene
         _, mb = peer.build_scene(Vs, Fs)
         bs = dict(big.stats)
-        res["build_subdivided"] = dict(
-            note="bunny_bun_zipper subdivided twice with trimesh.remesh.subdivide (1-to-4 midpoint)",
-            n_triangles=int(len(Fs)),
-            jaxray_s=jb,
-            mitsuba_s=mb,
-            ratio_jaxray_over_mitsuba=jb / mb,
-            bytes_per_triangle=bs["bytes_per_triangle"],
-            sah_cost=bs["sah_cost"],
-            max_depth=bs["max_depth"],
-        )
+        res["build_subdivided"] = {
+            "note": "bunny_bun_zipper subdivided twice with trimesh.remesh.subdivide (1-to-4 midpoint)",
+            "n_triangles": len(Fs),
+            "jaxray_s": jb,
+            "mitsuba_s": mb,
+            "ratio_jaxray_over_mitsuba": jb / mb,
+            "bytes_per_triangle": bs["bytes_per_triangle"],
+            "sah_cost": bs["sah_cost"],
+            "max_depth": bs["max_depth"],
+        }
     res["machine"]["load_avg_at_end"] = list(os.getloadavg())
 
     out = pathlib.Path(args.out)
@@ -216,13 +221,19 @@ def main(argv=None):
 
     print(f"{'':14s} {'jaxray':>12s} {'mitsuba':>12s} {'ratio':>8s}")
     b = res["build"]
-    print(f"{'build 69k [s]':14s} {b['jaxray_s']:12.3f} {b['mitsuba_s']:12.3f} {b['ratio_jaxray_over_mitsuba']:8.2f}")
+    print(
+        f"{'build 69k [s]':14s} {b['jaxray_s']:12.3f} {b['mitsuba_s']:12.3f} {b['ratio_jaxray_over_mitsuba']:8.2f}"
+    )
     if "build_subdivided" in res:
         b = res["build_subdivided"]
-        print(f"{'build 1.1M [s]':14s} {b['jaxray_s']:12.3f} {b['mitsuba_s']:12.3f} {b['ratio_jaxray_over_mitsuba']:8.2f}")
+        print(
+            f"{'build 1.1M [s]':14s} {b['jaxray_s']:12.3f} {b['mitsuba_s']:12.3f} {b['ratio_jaxray_over_mitsuba']:8.2f}"
+        )
     for name in ("coherent", "incoherent", "shadow"):
         r = res[name]
-        print(f"{name + ' [Mr/s]':14s} {r['jaxray_mrays_s']:12.3f} {r['mitsuba_mrays_s']:12.3f} {r['ratio_jaxray_over_mitsuba']:8.3f}")
+        print(
+            f"{name + ' [Mr/s]':14s} {r['jaxray_mrays_s']:12.3f} {r['mitsuba_mrays_s']:12.3f} {r['ratio_jaxray_over_mitsuba']:8.3f}"
+        )
     print(f"bytes/triangle {res['build']['bytes_per_triangle']:.1f}; wrote {out}")
     return res
 

@@ -109,7 +109,7 @@ def bunny():
 
 # ---------------------------------------------------------------- tests
 def test_build_stats_and_layout(bunny):
-    V, F, bvh = bunny
+    _V, F, bvh = bunny
     assert isinstance(bvh, BVH) and isinstance(bvh, AbstractAccel)
     s = dict(bvh.stats)
     assert s["n_triangles"] == len(F)
@@ -230,7 +230,7 @@ def test_watertight_edges_and_vertices(shape):
 
 
 def test_jit_eager_fori_and_sharded_agree(bunny):
-    V, F, bvh = bunny
+    V, _F, bvh = bunny
     o, d = _rays_at(V, 777, seed=9)  # odd count: exercises padding in map_batch
     ref = _intersect(bvh, o, d)
     eager = intersect(bvh, jnp.asarray(o[:64]), jnp.asarray(d[:64]))
@@ -297,6 +297,11 @@ def test_float64_path():
     root = pathlib.Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
     r = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+        [sys.executable, "-c", code],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
     )
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-3000:]

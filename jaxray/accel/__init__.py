@@ -10,9 +10,12 @@
 """
 
 from .._sharding import map_batch
-from .base import AbstractAccel as AbstractAccel, Hits as Hits
-from .brute import intersect_brute as intersect_brute, occluded_brute as occluded_brute
-from .bvh import BVH as BVH, build_bvh as build_bvh
+from .base import AbstractAccel as AbstractAccel
+from .base import Hits as Hits
+from .brute import intersect_brute as intersect_brute
+from .brute import occluded_brute as occluded_brute
+from .bvh import BVH as BVH
+from .bvh import build_bvh as build_bvh
 
 _BUILDERS = {"bvh": build_bvh}
 
@@ -41,8 +44,11 @@ def _broadcast_rays(origins, directions, tmax, active):
     import jax.numpy as jnp
 
     R = origins.shape[0]
-    tm = jnp.full((R,), jnp.inf, origins.dtype) if tmax is None else jnp.broadcast_to(
-        jnp.asarray(tmax, origins.dtype), (R,))
+    tm = (
+        jnp.full((R,), jnp.inf, origins.dtype)
+        if tmax is None
+        else jnp.broadcast_to(jnp.asarray(tmax, origins.dtype), (R,))
+    )
     act = None if active is None else jnp.broadcast_to(jnp.asarray(active, bool), (R,))
     return tm, act
 
@@ -51,13 +57,21 @@ def intersect_sharded(accel, origins, directions, tmax=None, active=None) -> Hit
     """``intersect`` with the rays split over all devices (``map_batch``)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
     if act is None:
-        return map_batch(lambda a, o, d, t: a.intersect(o, d, t, None), accel, origins, directions, tm)
-    return map_batch(lambda a, o, d, t, m: a.intersect(o, d, t, m), accel, origins, directions, tm, act)
+        return map_batch(
+            lambda a, o, d, t: a.intersect(o, d, t, None), accel, origins, directions, tm
+        )
+    return map_batch(
+        lambda a, o, d, t, m: a.intersect(o, d, t, m), accel, origins, directions, tm, act
+    )
 
 
 def occluded_sharded(accel, origins, directions, tmax, active=None):
     """``occluded`` with the rays split over all devices (``map_batch``)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
     if act is None:
-        return map_batch(lambda a, o, d, t: a.occluded(o, d, t, None), accel, origins, directions, tm)
-    return map_batch(lambda a, o, d, t, m: a.occluded(o, d, t, m), accel, origins, directions, tm, act)
+        return map_batch(
+            lambda a, o, d, t: a.occluded(o, d, t, None), accel, origins, directions, tm
+        )
+    return map_batch(
+        lambda a, o, d, t, m: a.occluded(o, d, t, m), accel, origins, directions, tm, act
+    )

@@ -1,18 +1,32 @@
 """Persistent-lane ("refill") BVH traversal.
 
 A plain ``vmap`` of a per-ray ``while_loop`` runs every lane as long as the slowest ray. Here a
-fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; in every step each lane
+fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
 
-1. tests its current leaf block (if it is at a leaf) and pops the stack,
-2. if its ray is finished (or the lane is idle) writes the result and takes the next ray index from
-   the queue (prefix sum over finished lanes; the queue holds only the active rays, compacted by a
-   stable argsort so inactive rays cost no traversal work),
-3. visits its current inner node: both child boxes are in the node row; hit both -> go near, push
-   far; hit one -> go there; none -> pop.
+1. **leaf phase**: lanes sitting at a leaf are compacted (prefix sum + scatter) into ``K`` slots
+   (``leaf_lanes``, default lanes/8; measured: only ~5-15% of lanes are at a leaf in a step) and test
+   their ``leaf_size`` triangles (unrolled, watertight); then they pop their stack. Lanes beyond
+   ``K`` keep their leaf for the next step.
+2. **refill**: finished lanes write their result (scatter by ray id) and up to ``K`` of them take
+   the next rays from the queue (prefix sum). The queue holds only the active rays (stable O(R)
+   compaction), so inactive rays cost no traversal work.
+3. **node phase** (``node_steps`` times, default 2): lanes at an inner node gather its 64-byte row
+   (both children's boxes + refs), test both boxes; both hit -> go near, push far; one -> go there;
+   none -> pop.
 
-So a lane does up to one node visit and one leaf test per step, and a finished ray is replaced
-within the same step. Shapes are static; the number of active rays is dynamic. The per-lane
-geometric tests are the single-ray ``geometry`` functions, vmapped over lanes.
+What XLA:CPU taught us (profiled with ``jax.profiler``; see ``experiments/bench_traversal.py``):
+
+* gathers cost ~1 ns per gathered element, so work that only a few lanes need (leaf tests, ray
+  setup) is compacted first;
+* an elementwise chain with several consumers is re-fused into *each* consumer (no multi-output
+  fusion): the leaf test therefore produces a single value (the winning slot, materialised by a
+  scatter) and the winner is re-tested once; the node decision is one small int, also scattered;
+* reductions over a fused producer run as scalar code (6x slower than an unrolled elementwise
+  chain), hence unrolled leaf tests; products are rounded explicitly (see ``geometry.triangle``) so
+  the test is bit-identical in every program (BVH == brute-force oracle, ties included).
+
+Shapes are static; the number of active rays is dynamic. Never differentiate through this
+(integer ``while_loop`` code): inputs pass through ``stop_gradient``.
 """
 
 from typing import NamedTuple
@@ -25,9 +39,6 @@ from jax import lax
 from ..geometry.aabb import far_scale, intersect_aabb_soa, slab_ray
 from ..geometry.triangle import ray_frame, triangle_distance_soa
 from .base import Hits
-
-
-_SKIP: set = set()  # profiling knob
 
 
 class _Lanes(NamedTuple):
@@ -67,7 +78,11 @@ def _prepare(bvh, origins, directions, tmax, active):
         tm = jnp.full((R,), jnp.inf, dt)
     else:
         tm = jnp.broadcast_to(lax.stop_gradient(jnp.asarray(tmax, dt)), (R,))
-    act = jnp.ones((R,), bool) if active is None else jnp.broadcast_to(jnp.asarray(active, bool), (R,))
+    act = (
+        jnp.ones((R,), bool)
+        if active is None
+        else jnp.broadcast_to(jnp.asarray(active, bool), (R,))
+    )
     return o, d, tm, act
 
 
@@ -99,7 +114,11 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
     else:
         a32 = act.astype(jnp.int32)
         n_active = jnp.sum(a32, dtype=jnp.int32)
-        pos = jnp.where(act, jnp.cumsum(a32, dtype=jnp.int32) - 1, n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1)
+        pos = jnp.where(
+            act,
+            jnp.cumsum(a32, dtype=jnp.int32) - 1,
+            n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1,
+        )
         perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
 
     def leaf_phase(ln: _Lanes):
@@ -109,8 +128,10 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         is_leaf = ln.cur < 0
         rank = jnp.cumsum(is_leaf, dtype=jnp.int32) - 1
         sel = is_leaf & (rank < K)
-        slot_lane = jnp.zeros((K,), jnp.int32).at[jnp.where(sel, rank, K)].set(
-            lane_ix.astype(jnp.int32), mode="drop"
+        slot_lane = (
+            jnp.zeros((K,), jnp.int32)
+            .at[jnp.where(sel, rank, K)]
+            .set(lane_ix.astype(jnp.int32), mode="drop")
         )
         n_sel = jnp.minimum(jnp.sum(is_leaf, dtype=jnp.int32), K)
         live = jnp.arange(K) < n_sel
@@ -153,7 +174,11 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         hitk = jsel < L
         pick = lambda a: _select_slot(a, jsel, L)
         ok, t_sel, _, _ = triangle_distance_soa(o, k, sv, [pick(blk[..., c]) for c in range(9)])
-        tmin = jnp.full((K + 1,), jnp.inf, dt).at[jnp.arange(K)].set(jnp.where(hitk, t_sel, jnp.inf))[:K]
+        tmin = (
+            jnp.full((K + 1,), jnp.inf, dt)
+            .at[jnp.arange(K)]
+            .set(jnp.where(hitk, t_sel, jnp.inf))[:K]
+        )
         pmin = pick(pid)
         rmin = (start + jsel).astype(idt)
         better = hitk & ((tmin < tb) | ((tmin == tb) & (pmin < g(ln.prim))))
@@ -182,15 +207,19 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         else:
             hit = ln.prim != BIG
             out_t = st.out_t.at[widx].set(jnp.where(hit, ln.tbest, jnp.inf), mode="drop")
-            out_prim = st.out_prim.at[widx].set(jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop")
+            out_prim = st.out_prim.at[widx].set(
+                jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop"
+            )
             out_uv = st.out_uv.at[widx].set(ln.row, mode="drop")
         # new rays for at most K finished lanes per step (compacted: the gathers and ray setup
         # run on K slots, not on every lane); the others stay idle until the next step
         rank = jnp.cumsum(fin, dtype=jnp.int32) - 1
         n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - st.head), 0, K)
         take = fin & (rank < n_take)
-        slot_lane = jnp.zeros((K,), jnp.int32).at[jnp.where(take, rank, K)].set(
-            lane_ix.astype(jnp.int32), mode="drop"
+        slot_lane = (
+            jnp.zeros((K,), jnp.int32)
+            .at[jnp.where(take, rank, K)]
+            .set(lane_ix.astype(jnp.int32), mode="drop")
         )
         live = jnp.arange(K) < n_take
         idx = jnp.where(live, slot_lane, P)
@@ -220,7 +249,8 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
 
     def node_phase(ln: _Lanes):
         is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
-        rec = nodes.at[jnp.where(is_inner, ln.cur, 0)].get(mode="promise_in_bounds")  # (P, 16)
+        nidx = jnp.where(is_inner, ln.cur, 0)
+        rec = nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 16): one contiguous row
         refs = lax.bitcast_convert_type(rec[:, 12:14], idt)
         box = lambda c0: [rec[:, c0 + c] for c in range(3)]
         scale = far_scale(nodes.dtype)
@@ -229,7 +259,9 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         # one decision per lane (0 none, 1 a, 2 b, 3 both a first, 4 both b first), materialised
         # by a scatter so the slab tests are not re-fused into every consumer
         code = jnp.where(
-            hit_a & hit_b, jnp.where(tn_a <= tn_b, 3, 4), jnp.where(hit_a, 1, jnp.where(hit_b, 2, 0))
+            hit_a & hit_b,
+            jnp.where(tn_a <= tn_b, 3, 4),
+            jnp.where(hit_a, 1, jnp.where(hit_b, 2, 0)),
         )
         code = jnp.where(is_inner, code, 0).astype(jnp.int32)
         code = jnp.zeros((P + 1,), jnp.int32).at[lane_ix].set(code)[:P]
@@ -244,18 +276,12 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         one = jnp.where(hit_a, refs[:, 0], refs[:, 1])
         nxt = jnp.where(both, near, one)
         none = is_inner & ~(hit_a | hit_b)
-        ln = ln._replace(
-            stack=stack, sp=ln.sp + push, cur=jnp.where(is_inner & ~none, nxt, ln.cur)
-        )
+        ln = ln._replace(stack=stack, sp=ln.sp + push, cur=jnp.where(is_inner & ~none, nxt, ln.cur))
         return _pop(ln, none)
 
     def step(st: _State):
-        if "count_leaf" in _SKIP:
-            st = st._replace(iters=st.iters + jnp.sum(st.lanes.cur < 0, dtype=jnp.int32))
         st = st._replace(lanes=leaf_phase(st.lanes))
         st = refill(st)
-        if "count_node" in _SKIP:
-            st = st._replace(iters=st.iters + jnp.sum((st.lanes.cur >= 0) & (st.lanes.cur < n_inner), dtype=jnp.int32))
         for _ in range(bvh.node_steps):
             st = st._replace(lanes=node_phase(st.lanes))
         return st
@@ -299,7 +325,9 @@ def _finish(tris, o, d, t, prim, row):
     blk = tris.at[jnp.where(hit, row, 0)].get(mode="promise_in_bounds")  # (R, 10)
     fr = jax.vmap(ray_frame)(o, d)
     col = lambda a: [a[:, c] for c in range(3)]
-    _, _, u, v = triangle_distance_soa(col(fr.o), col(fr.k), col(fr.s), [blk[:, c] for c in range(9)])
+    _, _, u, v = triangle_distance_soa(
+        col(fr.o), col(fr.k), col(fr.s), [blk[:, c] for c in range(9)]
+    )
     uv = jnp.where(hit[:, None], jnp.stack([u, v], -1), 0)
     return Hits(t, prim, uv.astype(t.dtype))
 

@@ -36,17 +36,14 @@ class AbstractAccel(eqx.Module):
 
     @property
     @abc.abstractmethod
-    def nbytes(self) -> int:
-        ...
+    def nbytes(self) -> int: ...
 
     @abc.abstractmethod
     def intersect(
         self, origins: Float[Array, "R 3"], directions: Float[Array, "R 3"], tmax, active
-    ) -> Hits:
-        ...
+    ) -> Hits: ...
 
     @abc.abstractmethod
     def occluded(
         self, origins: Float[Array, "R 3"], directions: Float[Array, "R 3"], tmax, active
-    ) -> Bool[Array, " R"]:
-        ...
+    ) -> Bool[Array, " R"]: ...

@@ -22,7 +22,11 @@ def _inputs(vertices, faces, o, d, tmax):
     o = jnp.asarray(o, dt)
     d = jnp.asarray(d, dt)
     R = o.shape[0]
-    tm = jnp.full((R,), jnp.inf, dt) if tmax is None else jnp.broadcast_to(jnp.asarray(tmax, dt), (R,))
+    tm = (
+        jnp.full((R,), jnp.inf, dt)
+        if tmax is None
+        else jnp.broadcast_to(jnp.asarray(tmax, dt), (R,))
+    )
     return jnp.asarray(tri), jnp.asarray(keep.astype(np.int32)), o, d, tm
 
 
@@ -57,8 +61,12 @@ def _closest(tri_c, ids_c, o, d, tm):
         ), None
 
     R = o.shape[0]
-    init = (jnp.full((R,), jnp.inf, o.dtype), jnp.full((R,), -1, jnp.int32),
-            jnp.zeros((R,), o.dtype), jnp.zeros((R,), o.dtype))
+    init = (
+        jnp.full((R,), jnp.inf, o.dtype),
+        jnp.full((R,), -1, jnp.int32),
+        jnp.zeros((R,), o.dtype),
+        jnp.zeros((R,), o.dtype),
+    )
     (bt, bp, bu, bv), _ = lax.scan(body, init, (tri_c, ids_c))
     hit = jnp.isfinite(bt)
     return Hits(bt, jnp.where(hit, bp, -1), jnp.where(hit[:, None], jnp.stack([bu, bv], -1), 0))

@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .base import AbstractAccel, Hits
 from . import _traverse
+from .base import AbstractAccel, Hits
 
 
 def _float_dtype(vertices: np.ndarray):
@@ -237,22 +237,28 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     area = _half_area(nlo, nhi) / (root_area if root_area > 0 else 1.0)
     leaves = (~is_inner) & (count > 0)
     sah = float(traversal_cost * area[is_inner].sum() + (area[leaves] * count[leaves]).sum())
-    stats = dict(
-        kind="bvh",
-        n_triangles=int(n),
-        n_dropped_degenerate=int(len(faces) - n),
-        n_nodes=int(len(start)),
-        n_inner=int(n_inner),
-        n_leaves=int(leaves.sum()),
-        max_depth=int(depth),
-        leaf_size=int(leaf_size),
-        bins=int(bins),
-        sah_cost=sah,
-        mean_leaf_fill=float(count[leaves].mean()) if leaves.any() else 0.0,
-        build_time_s=time.perf_counter() - t_start,
-    )
+    stats = {
+        "kind": "bvh",
+        "n_triangles": int(n),
+        "n_dropped_degenerate": int(len(faces) - n),
+        "n_nodes": len(start),
+        "n_inner": int(n_inner),
+        "n_leaves": int(leaves.sum()),
+        "max_depth": int(depth),
+        "leaf_size": int(leaf_size),
+        "bins": int(bins),
+        "sah_cost": sah,
+        "mean_leaf_fill": float(count[leaves].mean()) if leaves.any() else 0.0,
+        "build_time_s": time.perf_counter() - t_start,
+    }
     stack = max(16, -(-(depth + 2) // 8) * 8)  # bucketed: fewer distinct compiled shapes
-    return dict(nodes=nodes, tris=tris, leaf_bits=leaf_bits, stack_size=stack, stats=stats)
+    return {
+        "nodes": nodes,
+        "tris": tris,
+        "leaf_bits": leaf_bits,
+        "stack_size": stack,
+        "stats": stats,
+    }
 
 
 class BuildStats(dict):
