@@ -373,6 +373,14 @@ def test_rough_dielectric_white_furnace(name):
             assert a > 0.85, (th, a)  # single scattering loses some energy
 
 
+@eqx.filter_jit  # module level: compiled once per BSDF class, shared by its instances
+@eqx.filter_grad
+def _param_grad(b, wo, wi, u):
+    ev = jax.vmap(b.eval)(wo, wi).sum()
+    w = jax.vmap(b.sample)(wo, u).weight.sum()
+    return ev + w
+
+
 GRADIENT_CASES = [
     "diffuse_2s",
     "oren_nayar_big",
@@ -402,14 +410,6 @@ def test_parameter_gradients_are_finite(name):
         np.concatenate([SPECIAL[::-1], _unit(np.random.default_rng(1).normal(size=(30, 3)))])
     )
     u = jax.random.uniform(jax.random.key(0), (wo.shape[0], 3))
-
-    @eqx.filter_jit
-    @eqx.filter_grad
-    def grad(b):
-        ev = jax.vmap(b.eval)(wo, wi).sum()
-        w = jax.vmap(b.sample)(wo, u).weight.sum()
-        return ev + w
-
-    g = grad(bsdf)
+    g = _param_grad(bsdf, wo, wi, u)
     for leaf in jax.tree.leaves(g):
         assert np.all(np.isfinite(np.asarray(leaf))), (name, g)
