@@ -51,6 +51,10 @@ class Material:
         """The BSDF Module (parameters validated: ValueError naming the parameter)."""
         return make(self.type, **self.parameters())
 
+    def _checked(self) -> "Material":
+        self.bsdf()
+        return self
+
     @property
     def is_delta(self) -> bool:
         return self.type in DELTA_TYPES

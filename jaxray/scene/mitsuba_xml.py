@@ -44,7 +44,16 @@ from .mesh import load_mesh
 log = logging.getLogger("jaxray.scene")
 
 SHAPE_TYPES = ("obj", "ply", "rectangle", "cube", "sphere")
-BSDF_TYPES = ("diffuse", "twosided")
+BSDF_TYPES = ("diffuse", "twosided", "conductor", "roughconductor", "dielectric", "roughdielectric")
+#: Mitsuba 3's named indices of refraction (``int_ior``/``ext_ior`` given as strings).
+IOR_NAMES = {
+    "vacuum": 1.0, "helium": 1.00004, "hydrogen": 1.00013, "air": 1.00028,
+    "carbon dioxide": 1.00045, "water": 1.3330, "acetone": 1.36, "ethanol": 1.361,
+    "carbon tetrachloride": 1.461, "glycerol": 1.4729, "benzene": 1.501, "silicone oil": 1.52045,
+    "bromine": 1.661, "water ice": 1.31, "fused quartz": 1.458, "pyrex": 1.470,
+    "acrylic glass": 1.49, "polypropylene": 1.49, "bk7": 1.5046, "sodium chloride": 1.544,
+    "amber": 1.55, "pet": 1.5750, "diamond": 2.419,
+}  # fmt: skip
 EMITTER_TYPES = ("area", "point")
 SENSOR_TYPES = ("perspective",)
 INTEGRATOR_TYPES = ("path",)
@@ -450,7 +459,68 @@ class _Importer:
             refl = _color(p, "reflectance", 0.5, node, lo=0.0, hi=1.0)
             p.finish(("reflectance",))
             return Material("diffuse", refl, two_sided=two_sided)
+        if typ in ("conductor", "roughconductor", "dielectric", "roughdielectric"):
+            return self._specular_material(node, typ, two_sided)
         raise node.error(f"unsupported bsdf type {typ!r}; supported: {', '.join(BSDF_TYPES)}")
+
+    def _specular_material(self, node: _Node, typ: str, two_sided: bool) -> Material:
+        """Mitsuba's conductor/roughconductor/dielectric/roughdielectric (isotropic, RGB)."""
+        p = _props(node, ())
+        params: dict[str, Any] = {}
+        supported: tuple[str, ...]
+        if typ.startswith("rough"):
+            dist = p.take("distribution", ("string",), "beckmann")
+            if dist not in ("beckmann", "ggx"):
+                raise node.error(f"distribution {dist!r}; expected 'beckmann' or 'ggx'")
+            params["distribution"] = dist
+            params["alpha"] = p.take("alpha", ("float",), 0.1)
+        if typ.endswith("conductor"):
+            material = p.take("material", ("string",), None)
+            eta = p.take("eta", ("rgb", "float"), None)
+            k = p.take("k", ("rgb", "float"), None)
+            spec = _color(p, "specular_reflectance", 1.0, node, lo=0.0, hi=1.0)
+            supported = ("material", "eta", "k", "specular_reflectance", "distribution", "alpha")
+            p.finish(supported)
+            if eta is not None or k is not None:
+                if material is not None:
+                    raise node.error("give either material or eta/k, not both")
+                params["eta"] = eta if eta is not None else 0.0
+                params["k"] = k if k is not None else 1.0
+            elif material in (None, "none"):
+                if typ == "conductor":  # Mitsuba's default: a perfect mirror
+                    return Material("mirror", spec, two_sided=two_sided)
+                params["eta"], params["k"] = 0.0, 1.0
+            else:
+                params["material"] = material
+            params["specular_reflectance"] = spec
+            if two_sided:
+                params["two_sided"] = True
+        else:
+            if two_sided:
+                raise node.error("twosided around a dielectric: dielectrics are two-sided already")
+            ior = [self._ior(node, p, name, default) for name, default in
+                   (("int_ior", "bk7"), ("ext_ior", "air"))]
+            params["int_ior"], params["ext_ior"] = ior
+            params["specular_reflectance"] = _color(p, "specular_reflectance", 1.0, node, hi=1.0)
+            params["specular_transmittance"] = _color(p, "specular_transmittance", 1.0, node,
+                                                      hi=1.0)
+            supported = ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance",
+                         "distribution", "alpha")
+            p.finish(supported)
+        try:
+            return Material(typ, two_sided=two_sided, params=tuple(sorted(params.items())))._checked()
+        except ValueError as e:
+            raise node.error(str(e)) from None
+
+    @staticmethod
+    def _ior(node: _Node, p: _Props, name: str, default: str) -> float:
+        v = p.take(name, ("float", "string"), default)
+        if isinstance(v, str):
+            if v.lower() not in IOR_NAMES:
+                raise node.error(f"{name} {v!r} is not a known material; expected a number or one "
+                                 f"of {', '.join(sorted(IOR_NAMES))}")
+            return IOR_NAMES[v.lower()]
+        return float(v)
 
     # -------------------------------------------------------------- emitters
     def area_radiance(self, node: _Node, shape_line: int) -> tuple[float, float, float]:
