@@ -1,0 +1,60 @@
+"""Renders under ``jax_debug_nans`` (restored afterwards): no FloatingPointError, and pathological
+lights (zero-area emissive triangle and needle, point lights exactly on a wall, inside a solid
+block, on a box edge and on a block corner) give 0 non-finite samples and pixels.
+
+``jax_debug_nans`` checks the outputs of every jitted call; NaNs inside the integrator are counted
+by the integrator itself (``nonfinite_samples``, samples replaced by 0), which is asserted too."""
+
+import contextlib
+
+import jax
+import numpy as np
+import pytest
+
+import jaxray
+
+from . import Renderer, cornell, nonfinite_pixels, pathological_lights
+
+
+@contextlib.contextmanager
+def debug_nans():
+    prev = jax.config.jax_debug_nans
+    jax.config.update("jax_debug_nans", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_debug_nans", prev)
+
+
+def test_pathological_lights_are_finite_under_debug_nans():
+    r = Renderer()
+    scene = pathological_lights()
+    arrays = r.arrays(scene)  # built outside: see test_build_accel_under_debug_nans
+    with debug_nans():
+        img, bad = r.render(scene, spp=8, arrays=arrays)
+    assert bad == 0
+    assert nonfinite_pixels(img) == 0
+    assert np.all(img >= 0) and img.max() > 0
+
+
+@pytest.mark.xfail(strict=True, raises=FloatingPointError, reason=(
+    "jaxray/accel/bvh.py build_bvh: node rows store the child references as int32 bit-cast into "
+    "the float array (refs.view(fdt), cols 12-13) and tris col 9 the face id; some of those bit "
+    "patterns are float NaNs, so jnp.asarray(nodes) raises under jax_debug_nans: no scene can be "
+    "built with jax_debug_nans on (build outside, then enable it, as the tests here do)"))
+def test_build_accel_under_debug_nans():
+    from jaxray.scene import shapes as shp
+
+    v, f = shp.sphere(subdivisions=2)
+    with debug_nans():
+        jaxray.build_accel(v, f)
+
+
+@pytest.mark.slow
+def test_cornell_box_under_debug_nans():
+    r = Renderer()
+    scene = cornell(8)
+    arrays = r.arrays(scene)
+    with debug_nans():
+        img, bad = r.render(scene, spp=8, arrays=arrays)
+    assert bad == 0 and nonfinite_pixels(img) == 0
