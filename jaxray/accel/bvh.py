@@ -68,6 +68,13 @@ def _capacity(n: int, minimum: int) -> int:
     return -(-n // step) * step
 
 
+def _half_area_t(lo, hi):
+    """``_half_area`` for boxes stored component-first, ``(3, ...)``."""
+    e = np.maximum(hi - lo, 0)
+    e = np.where(np.isfinite(e), e, 0)
+    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+
+
 def _segment_bounds(lo, hi, offsets):
     return np.minimum.reduceat(lo, offsets, axis=0), np.maximum.reduceat(hi, offsets, axis=0)
 
@@ -127,7 +134,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         B = int(min(bins, max(4, int(np.median(open_count)) // 2)))
         offsets = np.concatenate([[0], np.cumsum(open_count)[:-1]])
         total = int(open_count.sum())
-        seg = np.repeat(np.arange(k), open_count)
+        seg = np.repeat(np.arange(k, dtype=np.int32), open_count)
         local = np.arange(total) - offsets[seg]
         pos = open_start[seg] + local
         ids = order[pos]
@@ -137,10 +144,13 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         cmin, cmax = _segment_bounds(c, c, offsets)
         ext = cmax - cmin
         scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
-        binidx = np.clip(((c - cmin[seg]) * scale[seg]).astype(np.int64), 0, B - 1)  # (total, 3)
+        binidx = np.clip(((c - cmin[seg]) * scale[seg]).astype(np.int32), 0, B - 1)  # (total, 3)
         best_cost = np.full(k, np.inf)
         best_axis = np.zeros(k, np.int64)
         best_split = np.zeros(k, np.int64)
+        box_l = np.zeros((2, k, 3), lo.dtype)  # child boxes of the best split, from the bins
+        box_r = np.zeros((2, k, 3), lo.dtype)
+        rows = np.arange(k)
         for a in range(3):
             key = seg * B + binidx[:, a]
             cnt = np.bincount(key, minlength=k * B).reshape(k, B)
@@ -149,15 +159,15 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
             for ax in range(3):  # 1-D ufunc.at has a fast path; 2-D is ~50x slower
                 np.minimum.at(blo[ax], key, lo_t[ax])
                 np.maximum.at(bhi[ax], key, hi_t[ax])
-            blo = blo.reshape(3, k, B).transpose(1, 2, 0)
-            bhi = bhi.reshape(3, k, B).transpose(1, 2, 0)
-            l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
-            l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
-            r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
-            r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
+            # (3, k, B) layout: the bin sweeps run along the contiguous last axis
+            blo, bhi = blo.reshape(3, k, B), bhi.reshape(3, k, B)
+            l_lo = np.minimum.accumulate(blo, axis=2)[..., :-1]
+            l_hi = np.maximum.accumulate(bhi, axis=2)[..., :-1]
+            r_lo = np.minimum.accumulate(blo[..., ::-1], axis=2)[..., ::-1][..., 1:]
+            r_hi = np.maximum.accumulate(bhi[..., ::-1], axis=2)[..., ::-1][..., 1:]
             l_n = np.cumsum(cnt, axis=1)[:, :-1]
             r_n = open_count[:, None] - l_n
-            cost = _half_area(l_lo, l_hi) * l_n + _half_area(r_lo, r_hi) * r_n
+            cost = _half_area_t(l_lo, l_hi) * l_n + _half_area_t(r_lo, r_hi) * r_n
             cost = np.where((l_n > 0) & (r_n > 0), cost, np.inf)
             j = np.argmin(cost, axis=1)
             cj = cost[np.arange(k), j]
@@ -165,6 +175,10 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
             best_cost = np.where(better, cj, best_cost)
             best_axis = np.where(better, a, best_axis)
             best_split = np.where(better, j, best_split)
+            box_l[0][better] = l_lo[:, rows, j].T[better]
+            box_l[1][better] = l_hi[:, rows, j].T[better]
+            box_r[0][better] = r_lo[:, rows, j].T[better]
+            box_r[1][better] = r_hi[:, rows, j].T[better]
         fallback = ~np.isfinite(best_cost)  # all centroids in one bin: split the range in half
         go_left = binidx[np.arange(total), best_axis[seg]] <= best_split[seg]
         go_left = np.where(fallback[seg], local < open_count[seg] // 2, go_left)
@@ -175,13 +189,18 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         n_left = np.add.reduceat(go_left.astype(np.int64), offsets)
         new_local = np.where(go_left, lefts_before, n_left[seg] + (local - lefts_before))
         order[open_start[seg] + new_local] = ids
-        dst = offsets[seg] + new_local
-        lo_new = np.empty_like(lo)
-        hi_new = np.empty_like(hi)
-        lo_new[dst], hi_new[dst] = lo, hi
         n_right = open_count - n_left
-        ch_off = np.stack([offsets, offsets + n_left], axis=1).reshape(-1)
-        ch_lo, ch_hi = _segment_bounds(lo_new, hi_new, ch_off)
+        ch_lo = np.stack([box_l[0], box_r[0]], axis=1).reshape(-1, 3)
+        ch_hi = np.stack([box_l[1], box_r[1]], axis=1).reshape(-1, 3)
+        if fallback.any():  # exact boxes of median-split children from the partitioned triangles
+            dst = offsets[seg] + new_local
+            lo_new = np.empty_like(lo)
+            hi_new = np.empty_like(hi)
+            lo_new[dst], hi_new[dst] = lo, hi
+            ch_off = np.stack([offsets, offsets + n_left], axis=1).reshape(-1)
+            f_lo, f_hi = _segment_bounds(lo_new, hi_new, ch_off)
+            fb = np.repeat(fallback, 2)
+            ch_lo[fb], ch_hi[fb] = f_lo[fb], f_hi[fb]
         ch_start = np.stack([open_start, open_start + n_left], axis=1).reshape(-1)
         ch_count = np.stack([n_left, n_right], axis=1).reshape(-1)
         ch_ids = add_nodes(ch_start, ch_count, ch_lo, ch_hi)
