@@ -113,8 +113,13 @@ def float64_comparison() -> dict:
     except Exception as e:  # noqa: BLE001 -- report precisely what blocks the float64 path
         return {"ok": False, "error": f"{type(e).__name__}: {e}"[:2000],
                 "traceback": traceback.format_exc()[-3000:]}
+    # Under x64 jax.random.uniform draws float64 numbers with different bits, so the same seed is a
+    # different sample set: compare against the float32 seed-to-seed noise floor.
+    img32b, _ = RENDERER.render(scene, spp=8, seed=1)
     return {"ok": True, "rel_mse": rel_mse(img64, img32), "max_abs": float(np.abs(img64 - img32).max()),
-            "mean32": float(img32.mean()), "mean64": float(img64.mean()), "nonfinite_samples64": bad}
+            "noise_floor_rel_mse": rel_mse(img32b, img32), "mean32": float(img32.mean()),
+            "mean32_seed1": float(img32b.mean()), "mean64": float(img64.mean()),
+            "nonfinite_samples64": bad}
 
 
 def pathological() -> dict:
@@ -217,8 +222,14 @@ def report_md(res: dict) -> str:
           "## float32 vs float64 (Cornell box 16x16, 8 spp, same seed)", ""]
     f = res["float64"]
     if f["ok"]:
-        L.append(f"rel. MSE {f['rel_mse']:.2e}, max abs diff {f['max_abs']:.3g}, means "
-                 f"{f['mean32']:.6f} (f32) / {f['mean64']:.6f} (f64).")
+        L.append(f"The float64 path runs (scene_arrays dtype=float64 + float64 BVH under "
+                 f"jax.enable_x64). Same seed is NOT the same sample set (jax.random.uniform draws "
+                 f"different float64 numbers under x64), so the difference is compared with the "
+                 f"float32 seed-to-seed noise: rel. MSE f64 vs f32 {f['rel_mse']:.2e}, f32 seed 1 vs "
+                 f"seed 0 {f['noise_floor_rel_mse']:.2e}; image means {f['mean32']:.6f} / "
+                 f"{f['mean32_seed1']:.6f} (f32 seeds 0/1), {f['mean64']:.6f} (f64); non-finite "
+                 f"samples in f64: {f['nonfinite_samples64']}. A sample-exact comparison needs "
+                 f"float32 random numbers in the float64 render (integrators/path.py _uniforms).")
     else:
         L.append(f"float64 render blocked: `{f['error']}`")
     L += ["", "## Notes", "",

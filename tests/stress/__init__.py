@@ -137,6 +137,12 @@ class Renderer:
 
 RENDERER = Renderer()
 
+#: ``jaxray.intersect`` / ``occluded`` called eagerly re-trace and re-compile their while-loop on
+#: every call; jitted once here, calls with the same shapes (and bucketed accel capacities) share
+#: one compiled program.
+intersect = jax.jit(jaxray.intersect)
+occluded = jax.jit(jaxray.occluded)
+
 
 def float64_render(scene: Scene, *, spp: int, seed: int = 0) -> tuple[np.ndarray, int]:
     """The same scene in float64 (accel, scene arrays and integrator arithmetic) under

@@ -13,7 +13,7 @@ import pytest
 import jaxray
 from jaxray.accel import intersect_brute
 
-from . import RayCase, ray_triangle_f64
+from . import RayCase, intersect, occluded, ray_triangle_f64
 
 F32 = np.float32
 
@@ -119,7 +119,7 @@ def test_degenerate_case(name):
         warnings.filterwarnings("ignore", category=RuntimeWarning)
     acc = jaxray.build_accel(c.vertices, c.faces)
     o, d, tm_pad, _ = _padded(c)
-    h = jaxray.intersect(acc, o, d, tm_pad)
+    h = intersect(acc, o, d, tm_pad)
     t, prim = _check_hits(h, R_PAD)
     ref = intersect_brute(c.vertices, c.faces, o, d, tm_pad)
     tr, pr = _check_hits(ref, R_PAD)
@@ -127,7 +127,7 @@ def test_degenerate_case(name):
     generic = np.all(c.directions != 0, axis=1)  # see test_watertight's xfail for d_i == 0
     np.testing.assert_array_equal(prim[generic], pr[generic])
     np.testing.assert_array_equal(pr >= 0, prim >= 0) if generic.all() else None
-    blocked = np.asarray(jaxray.occluded(acc, o, d, np.minimum(tm_pad, F32(3e38))))[:n]
+    blocked = np.asarray(occluded(acc, o, d, np.minimum(tm_pad, F32(3e38))))[:n]
     np.testing.assert_array_equal(blocked[generic], (pr >= 0)[generic])
     for i, e in enumerate(c.expect_hit or []):
         if e is not None:

@@ -14,6 +14,8 @@ from jaxray.accel import intersect_brute
 from jaxray.data import data_path
 from jaxray.scene import shapes as shp
 
+from . import intersect, occluded
+
 MESHES = {
     "cube": lambda: shp.cube(),
     "icosphere": lambda: shp.sphere(subdivisions=3),
@@ -101,7 +103,7 @@ def test_no_misses_through_edges_and_vertices(name):
     big = len(f) > 10_000
     o, d = edge_and_vertex_rays(v, f, n_max=8_000 if big else 100_000)
     acc = jaxray.build_accel(v, f)
-    hits = jaxray.intersect(acc, o, d)
+    hits = intersect(acc, o, d)
     # Rays with a zero or tiny (< 1.1e-19) direction component hit the slab-test bug of
     # test_zero_direction_component_on_box_plane (xfail); they are checked by the oracle only.
     generic = np.all(np.abs(d) >= 1e-18, axis=1)
@@ -115,27 +117,37 @@ def test_no_misses_through_edges_and_vertices(name):
     assert count_misses(ref.t, ref.prim) == 0
     g = generic[sub]
     np.testing.assert_allclose(np.asarray(hits.t)[sub][g], np.asarray(ref.t)[g], rtol=1e-5)
-    blocked = jaxray.occluded(acc, o, d, np.float32(1.0 + 1e-3))
+    blocked = occluded(acc, o, d, np.float32(1.0 + 1e-3))
     assert int(np.sum(~np.asarray(blocked)[generic])) == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "BUG jaxray/geometry/aabb.py slab_ray/intersect_aabb_soa: a zero direction component is "
-        "replaced by +tiny, so a ray whose origin lies exactly on a box's hi plane in that axis gets "
-        "t_far = (hi - o) * inv_d = 0 and the box is culled; the brute-force oracle hits"
-    ),
+SLAB_BUG = (
+    "BUG jaxray/geometry/aabb.py slab_ray (line ~27): direction components with |d_i| < "
+    "sqrt(float32 tiny) ~ 1.1e-19 (including 0) are REPLACED by +-1.1e-19, which changes the ray: "
+    "a ray starting on (or within ~1e-19 t of) a box plane then leaves the slab at t ~ 0 and the "
+    "box is culled, so the BVH misses hits the brute-force oracle finds (cube corners along an "
+    "edge; icosphere vertices at y = 0 whose averaged normal has a 4.6e-21 y component)"
 )
-def test_zero_direction_component_on_box_plane():
-    """Ray along the top edge y=-1, z=1 of the cube [-1,1]^3 hitting the -x face at its corner."""
-    v, f = shp.cube()
-    o = np.float32([[-1.002, -1.0, 1.0], [1.0014142, 1.0, 1.0014142]])
-    d = np.float32([[0.002, 0.0, 0.0], [-0.0014142, 0.0, -0.0014142]])
+
+
+@pytest.mark.xfail(strict=True, reason=SLAB_BUG)
+@pytest.mark.parametrize(
+    "mesh,o,d",
+    [
+        ("cube", [-1.002, -1.0, 1.0], [0.002, 0.0, 0.0]),
+        ("cube", [1.0014142, 1.0, 1.0014142], [-0.0014142, 0.0, -0.0014142]),
+        ("icosphere", [-0.9168667793273926, 4.642748693480986e-21, -0.404177188873291],
+         [0.0018233656883239746, -4.642748693480986e-21, 0.0008218288421630859]),
+    ],
+    ids=["cube-edge", "cube-corner", "icosphere-vertex"],
+)
+def test_zero_direction_component_on_box_plane(mesh, o, d):
+    """Rays whose target (t = 1) is a vertex of the closed mesh: the oracle hits, the BVH must."""
+    v, f = MESHES[mesh]()
+    o, d = np.float32([o]), np.float32([d])
     ref = intersect_brute(v, f, o, d)
-    assert np.all(np.asarray(ref.prim) >= 0)
     np.testing.assert_allclose(np.asarray(ref.t), 1.0, rtol=1e-5)
-    hits = jaxray.intersect(jaxray.build_accel(v, f), o, d)
+    hits = intersect(jaxray.build_accel(v, f), o, d)
     np.testing.assert_allclose(np.asarray(hits.t), 1.0, rtol=1e-5)
 
 
@@ -148,7 +160,7 @@ def test_no_misses_from_inside(name):
     o = np.zeros_like(o_out) + np.float32([1e-3, -2e-3, 3e-3])
     d = (targets - o).astype(np.float32)
     acc = jaxray.build_accel(v, f)
-    hits = jaxray.intersect(acc, o, d)
+    hits = intersect(acc, o, d)
     t = np.asarray(hits.t)
     assert np.all(np.abs(d) > 1e-18)
     assert np.all(np.asarray(hits.prim) >= 0)
