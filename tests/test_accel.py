@@ -305,3 +305,23 @@ def test_float64_path():
         timeout=120,
     )
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-3000:]
+
+
+@pytest.mark.parametrize("kind", ["random", "coplanar", "degenerate"])
+def test_brute_accel_matches_oracle(kind):
+    V, F = _soup(kind, seed=5, n=60)
+    acc = build_accel(V, F, kind="brute", block=256)
+    rng = np.random.default_rng(4)
+    n = 1000
+    o = (rng.normal(size=(n, 3)) * 6).astype(np.float32)
+    d = (V[rng.integers(0, len(V), n)] - o).astype(np.float32)
+    h = _intersect(acc, o, d)
+    b = intersect_brute(V, F, o, d)
+    _check_closest(V, F, h, b, o, d)
+    np.testing.assert_array_equal(
+        np.asarray(_occluded(acc, o, d, 1.0)), np.asarray(occluded_brute(V, F, o, d, 1.0))
+    )
+    active = rng.random(n) < 0.3
+    ha = _intersect(acc, o, d, None, active)
+    np.testing.assert_array_equal(np.asarray(ha.prim)[active], np.asarray(h.prim)[active])
+    assert (np.asarray(ha.prim)[~active] == -1).all()

@@ -12,17 +12,23 @@
 from .._sharding import map_batch
 from .base import AbstractAccel as AbstractAccel
 from .base import Hits as Hits
+from .brute import BruteForce as BruteForce
+from .brute import build_brute as build_brute
 from .brute import intersect_brute as intersect_brute
 from .brute import occluded_brute as occluded_brute
 from .bvh import BVH as BVH
 from .bvh import build_bvh as build_bvh
 
-_BUILDERS = {"bvh": build_bvh}
+_BUILDERS = {"bvh": build_bvh, "brute": build_brute}
+#: Names ``build_accel(kind=...)`` and the scene formats' ``accel:`` accept.
+ACCEL_KINDS = tuple(sorted(_BUILDERS))
 
 
 def build_accel(vertices, faces, kind: str = "bvh", **options) -> AbstractAccel:
     """Build an acceleration structure on the host. ``kind="bvh"`` options: ``leaf_size`` (4),
     ``bins`` (16), ``lanes`` (persistent-lane pool size, 2048), ``steps`` (steps per loop iteration, 1).
+    ``kind="brute"``: every ray against every triangle, ``block`` rays at a time (1024); fastest
+    for a few dozen triangles.
     """
     if kind not in _BUILDERS:
         raise ValueError(f"build_accel: unknown kind {kind!r}; expected one of {sorted(_BUILDERS)}")

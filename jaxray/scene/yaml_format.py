@@ -16,6 +16,7 @@ import numpy as np
 import yaml
 
 from .._errors import SceneError
+from ..accel import ACCEL_KINDS
 from . import shapes as shp
 from .description import (
     CAMERA_TYPES,
@@ -31,8 +32,6 @@ from .description import (
 )
 from .mesh import load_mesh, validate_mesh
 
-#: Acceleration structures named in the architecture (``accel.<kind>``).
-ACCEL_KINDS = ("brute", "bvh", "hbvh", "kdtree", "octree")
 SHAPE_TYPES = ("mesh", "rectangle", "cube", "sphere")
 LIGHT_TYPES = ("point",)
 TRANSFORM_OPS = ("translate", "scale", "rotate", "matrix", "lookat")
