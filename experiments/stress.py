@@ -235,8 +235,9 @@ def report_md(res: dict) -> str:
     L += ["", "## Notes", "",
           "- Spawn offsets are `RAY_EPSILON * (1 + max|p|)` (~8.9e-5 |p|, Mitsuba's rule): geometry "
           "thinner than that relative to its distance from the origin (floor ~8.9e-5 units) is "
-          "tunnelled; this is what breaks the small closed box at >= 1e5 and the radius-1 furnace "
-          "at >= 1e3 and at scale 1e-4, not the watertight triangle test.",
+          f"tunnelled; this is what lets light into the closed box (half-size 1) from translation "
+          f"{res['first_leak']:g} and biases the radius-1 furnace beyond {res['furnace_largest_ok']:g}"
+          " (and at scale 1e-4), not the watertight triangle test (0 misses on closed meshes).",
           "- Woop's watertight test forms products ~|x|^2 (edges) and ~|x|^3 (T): coordinates "
           "relative to the ray origin outside ~[1e-12, 1e12] give misses (never NaN).",
           "- Known bugs (xfail(strict=True) in tests/stress): see the test reasons.", ""]

@@ -26,15 +26,17 @@ def test_float64_bvh_traversal_runs():
 
 @pytest.mark.slow
 def test_float64_render_close_to_float32():
-    """Cornell box 16x16 rendered in float64 vs float32, same seed (measured in the report)."""
+    """Cornell box 16x16 in float64 vs float32. Under x64 ``jax.random.uniform`` draws different
+    (float64) numbers for the same key, so images differ by Monte Carlo noise: compare with the
+    float32 seed-to-seed difference instead of sample by sample."""
     from . import RENDERER, cornell, float64_render, rel_mse
 
     scene = cornell()
     img32, _ = RENDERER.render(scene, spp=8)
+    img32b, _ = RENDERER.render(scene, spp=8, seed=1)
     img64, bad = float64_render(scene, spp=8)
-    assert bad == 0
-    assert rel_mse(img64, img32) < 1e-3
-
+    assert bad == 0 and np.all(np.isfinite(img64))
+    assert rel_mse(img64, img32) < 3 * rel_mse(img32b, img32)
 
 def test_float64_brute_force_oracle_runs():
     """The oracle (no traversal loop) does run in float64: it is what the degenerate tests use."""
