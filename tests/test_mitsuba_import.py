@@ -247,9 +247,22 @@ SHAPE = '<shape type="rectangle"><emitter type="area"/></shape>'
     "body, line, expected",
     [
         (
-            f'{SENSOR}\n<bsdf type="conductor" id="m"/>\n{SHAPE}',
+            f'{SENSOR}\n<bsdf type="plastic" id="m"/>\n{SHAPE}',
             7,
-            '<bsdf type="conductor" id="m">: unsupported bsdf type \'conductor\'; supported: diffuse, twosided',
+            '<bsdf type="plastic" id="m">: unsupported bsdf type \'plastic\'; supported: diffuse, '
+            "twosided, conductor, roughconductor, dielectric, roughdielectric",
+        ),
+        (
+            f'{SENSOR}\n<bsdf type="dielectric" id="m"><string name="int_ior" value="glas"/></bsdf>'
+            f"\n{SHAPE}",
+            7,
+            "int_ior 'glas' is not a known material",
+        ),
+        (
+            f'{SENSOR}\n<bsdf type="roughconductor" id="m"><float name="alpha" value="-1"/></bsdf>'
+            f"\n{SHAPE}",
+            7,
+            "roughconductor.alpha is -1.0; expected values in (0.0, 10.0]",
         ),
         (
             f'{SENSOR}\n<texture type="bitmap"/>\n{SHAPE}',
