@@ -4,8 +4,10 @@
 
 * every shape as an in-memory ``mi.Mesh`` (world-space vertices and faces, no normals, so Mitsuba
   shades with face normals as jaxray does) with its bsdf and area emitter attached;
-* ``diffuse`` bsdfs (rgb ``reflectance``; ``two_sided`` → a ``twosided`` wrapper), one object per
-  jaxray material, shared by the meshes that use it;
+* ``diffuse`` bsdfs (rgb ``reflectance``; ``two_sided`` → a ``twosided`` wrapper) and the models
+  both renderers share (``mirror`` → ``conductor`` with ``material: none``, ``conductor``,
+  ``roughconductor``, ``dielectric``, ``roughdielectric``), one object per jaxray material,
+  shared by the meshes that use it;
 * ``area`` emitters (rgb ``radiance``, one-sided on the winding front, as in both renderers) and
   ``point`` emitters (``position``, rgb ``intensity``);
 * a ``perspective`` (``fov``, ``fov_axis``, ``near_clip``, ``far_clip``) or ``orthographic`` sensor
@@ -14,10 +16,10 @@
 * a ``path`` integrator (``max_depth``, ``rr_depth``).
 
 ``unsupported`` lists, as readable strings, every part of the scene that was *not* exported
-faithfully (a material type other than diffuse -- the BSDF library's other types have no export
-yet --, an unknown camera or integrator type, a field added to the scene description after this
-module was written and set to a non-default value): nothing is dropped silently. A non-diffuse material is exported as Mitsuba's default diffuse (0.5) so the
-geometry still renders. Camera conventions need no conversion: jaxray's camera space is Mitsuba's.
+faithfully (a material model Mitsuba lacks -- Oren-Nayar, Phong, Blinn-Phong, Torrance-Sparrow --,
+an unknown camera or integrator type, a field added to the scene description after this module
+was written and set to a non-default value): nothing is dropped silently. Such a material is
+exported as Mitsuba's default diffuse (0.5) so the geometry still renders. Camera conventions need no conversion: jaxray's camera space is Mitsuba's.
 
 A Mitsuba variant must be set (``mi.set_variant``) before calling; when none is, ``scalar_rgb`` is
 set. RGB variants are intended: colours are given as ``rgb`` values.
@@ -100,6 +102,16 @@ def _rgb(c) -> dict:
     return {"type": "rgb", "value": [float(x) for x in c]}
 
 
+#: jaxray material types with a Mitsuba 3 plugin of the same model.
+_MITSUBA_SPECULAR = {
+    "mirror": "conductor",
+    "conductor": "conductor",
+    "roughconductor": "roughconductor",
+    "dielectric": "dielectric",
+    "roughdielectric": "roughdielectric",
+}
+
+
 def _bsdf_dict(name: str, m: Material, unsupported: list[str]) -> dict:
     _unknown_fields(m, f"materials[{name!r}]", unsupported)
     if m.type == "diffuse":
@@ -109,10 +121,35 @@ def _bsdf_dict(name: str, m: Material, unsupported: list[str]) -> dict:
         for k, v in sorted(p.items()):
             unsupported.append(f"materials[{name!r}]: diffuse parameter {k}={v!r} not exported")
         inner = {"type": "diffuse", "reflectance": _rgb(np.broadcast_to(refl, (3,)))}
+    elif m.type in _MITSUBA_SPECULAR:
+        p = dict(m.parameters())
+        two_sided = bool(p.pop("two_sided", False))
+        inner = {"type": _MITSUBA_SPECULAR[m.type]}
+        if m.type == "mirror":
+            inner["specular_reflectance"] = _rgb(np.broadcast_to(p.pop("reflectance"), (3,)))
+            inner["material"] = "none"
+        if "distribution" in p:
+            inner["distribution"] = p.pop("distribution")
+        if "alpha" in p:
+            inner["alpha"] = float(p.pop("alpha"))
+        if "eta" in p and m.type.endswith("dielectric"):
+            inner["int_ior"], inner["ext_ior"] = float(p.pop("eta")), 1.0
+        for key in ("int_ior", "ext_ior"):
+            if key in p:
+                inner[key] = float(p.pop(key))
+        if "material" in p:
+            inner["material"] = p.pop("material")
+        for key in ("eta", "k", "specular_reflectance", "specular_transmittance"):
+            if key in p:
+                inner[key] = _rgb(np.broadcast_to(p.pop(key), (3,)))
+        if p.pop("importance", False):
+            unsupported.append(f"materials[{name!r}]: importance transport mode not exported")
+        for k, v in sorted(p.items()):
+            unsupported.append(f"materials[{name!r}]: {m.type} parameter {k}={v!r} not exported")
     else:
         two_sided = m.two_sided
         unsupported.append(
-            f"materials[{name!r}]: type {m.type!r} has no Mitsuba export yet; "
+            f"materials[{name!r}]: type {m.type!r} has no Mitsuba equivalent; "
             "exported as diffuse 0.5"
         )
         inner = {"type": "diffuse", "reflectance": _rgb((0.5, 0.5, 0.5))}

@@ -222,3 +222,28 @@ def test_diffuse_parameters_from_params_are_used():
     assert unsupported == [
         "materials['grey']: type 'dielectric' has no Mitsuba export yet; exported as diffuse 0.5"
     ]
+
+
+def test_exported_specular_materials_render_like_jaxray():
+    import dataclasses
+
+    from jaxray.scene.description import Material
+
+    mi.set_variant("scalar_rgb")
+    scene = jaxray.load_scene("cornell-box")
+    gold = Material("roughconductor", params=(("alpha", 0.15), ("distribution", "ggx"),
+                                              ("material", "Au")))
+    glass = Material("dielectric", params=(("eta", 1.5),))
+    mirror = Material("mirror", reflectance=(0.9, 0.9, 0.9))
+    scene = scene.replace(
+        materials={**scene.materials, "box": gold, "red": glass, "green": mirror},
+        camera=dataclasses.replace(scene.camera, width=24, height=24),
+    )
+    d, unsupported = to_mitsuba(scene)
+    assert unsupported == []
+    ref = np.asarray(mi.render(mi.load_dict(d), spp=2048, seed=1))[..., :3]
+    ours = jaxray.render(scene, spp=512, seed=2, progress=False).image
+    np.testing.assert_allclose(ours.mean((0, 1)), ref.mean((0, 1)), rtol=0.02)
+    oren = scene.replace(materials={**scene.materials, "white": Material("oren_nayar")})
+    _, unsupported = to_mitsuba(oren)
+    assert any("oren_nayar" in u for u in unsupported)
