@@ -96,7 +96,9 @@ class Renderer:
         arrays, _ = scene_arrays(scene, accel=acc)
         return arrays
 
-    def render(self, scene: Scene, *, spp: int, seed: int = 0, arrays=None) -> tuple[np.ndarray, int]:
+    def render(
+        self, scene: Scene, *, spp: int, seed: int = 0, arrays=None
+    ) -> tuple[np.ndarray, int]:
         """(image (H, W, 3) float32, number of non-finite samples). ``spp`` must be a multiple of
         the scene's ``spp_per_pass``; keys per pass are ``fold_in(key(seed), pass)`` as in
         ``jaxray.render``."""

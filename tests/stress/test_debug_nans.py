@@ -37,11 +37,16 @@ def test_pathological_lights_are_finite_under_debug_nans():
     assert np.all(img >= 0) and img.max() > 0
 
 
-@pytest.mark.xfail(strict=True, raises=FloatingPointError, reason=(
-    "jaxray/accel/bvh.py build_bvh: node rows store the child references as int32 bit-cast into "
-    "the float array (refs.view(fdt), cols 12-13) and tris col 9 the face id; some of those bit "
-    "patterns are float NaNs, so jnp.asarray(nodes) raises under jax_debug_nans: no scene can be "
-    "built with jax_debug_nans on (build outside, then enable it, as the tests here do)"))
+@pytest.mark.xfail(
+    strict=True,
+    raises=FloatingPointError,
+    reason=(
+        "jaxray/accel/bvh.py build_bvh: node rows store the child references as int32 bit-cast into "
+        "the float array (refs.view(fdt), cols 12-13) and tris col 9 the face id; some of those bit "
+        "patterns are float NaNs, so jnp.asarray(nodes) raises under jax_debug_nans: no scene can be "
+        "built with jax_debug_nans on (build outside, then enable it, as the tests here do)"
+    ),
+)
 def test_build_accel_under_debug_nans():
     from jaxray.scene import shapes as shp
 

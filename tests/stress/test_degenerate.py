@@ -44,32 +44,59 @@ def _cases():
     d = np.stack([np.cos(ang), np.zeros(4), -np.sin(ang)], 1).astype(F32)
     cases.append(RayCase("grazing", v, f, o, d, expect_hit=[True, None, None, None]))
     # Zero-area (point, collinear) and needle triangles next to a good one.
-    vz = F32([[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 0, 0], [2, 0, 0],
-              [0, 0, 0], [1, 1e-6, 0], [2, 0, 0], [0, -1, 0], [2, -1, 0], [1, -2, 0]])
+    vz = F32(
+        [
+            [0, 0, 0],
+            [0, 0, 0],
+            [0, 0, 0],
+            [0, 0, 0],
+            [1, 0, 0],
+            [2, 0, 0],
+            [0, 0, 0],
+            [1, 1e-6, 0],
+            [2, 0, 0],
+            [0, -1, 0],
+            [2, -1, 0],
+            [1, -2, 0],
+        ]
+    )
     fz = np.int32([[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11]])
     o = F32([[0, 0, 1], [1, 0, 1], [1, 5e-7, 1], [1, -1.5, 1], [1, 0, -1]])
     d = F32([[0, 0, -1], [0, 0, -1], [0, 0, -1], [0, 0, -1], [0, 0, 1]])
-    cases.append(RayCase("zero_area_and_needle", vz, fz, o, d,
-                         expect_hit=[None, None, None, True, None]))
+    cases.append(
+        RayCase("zero_area_and_needle", vz, fz, o, d, expect_hit=[None, None, None, True, None])
+    )
     # Duplicate and coplanar overlapping triangles: ties broken by the smaller face index.
     vd = np.concatenate([v, v, v * F32(0.5)])
     fd = np.concatenate([f, f + 4, f + 8])
     o, d = _grid_rays(256, 1.0, -1.0)
-    cases.append(RayCase("duplicate_coplanar", vd, fd, o, d, expect_hit=[True] * 256,
-                         extra={"prim_max": 1}))
+    cases.append(
+        RayCase("duplicate_coplanar", vd, fd, o, d, expect_hit=[True] * 256, extra={"prim_max": 1})
+    )
     # Rays starting exactly on the surface (t would be 0: not a hit), pointing away and into it.
     o, d = _grid_rays(64, 0.0, 1.0, seed=1)
     o2, d2 = _grid_rays(64, 0.0, -1.0, seed=2)
-    cases.append(RayCase("origin_on_surface", v, f, np.concatenate([o, o2]),
-                         np.concatenate([d, d2]), expect_hit=[None] * 128))
+    cases.append(
+        RayCase(
+            "origin_on_surface",
+            v,
+            f,
+            np.concatenate([o, o2]),
+            np.concatenate([d, d2]),
+            expect_hit=[None] * 128,
+        )
+    )
     # tmax = 0 and tmax = tiny: never a hit.
     o, d = _grid_rays(64, 1.0, -1.0, seed=3)
     cases.append(RayCase("tmax_zero", v, f, o, d, tmax=F32(0.0), expect_hit=[False] * 64))
     # Directions with zero components (inf in 1/d), including along an edge and at a vertex.
     o = F32([[0.5, 0.5, 1], [0, 0, 1], [1, 1, 1], [-1, 0, 1], [0.5, -2, 0.5], [0.2, 0.1, 1]])
     d = F32([[0, 0, -1], [0, 0, -1], [0, 0, -1], [0, 0, -1], [0, 1, -0.25], [0, 0, -1e-30]])
-    cases.append(RayCase("zero_direction_components", v, f, o, d,
-                         expect_hit=[True, True, True, True, None, True]))
+    cases.append(
+        RayCase(
+            "zero_direction_components", v, f, o, d, expect_hit=[True, True, True, True, None, True]
+        )
+    )
     # Zero direction: no hit, no nan.
     o = F32([[0, 0, 1], [0.5, 0.5, 0]])
     d = F32([[0, 0, 0], [0, 0, 0]])
@@ -78,15 +105,22 @@ def _cases():
     # Woop's test forms edge functions ~|x|^2 and T ~ |x|^3 (x: coordinates relative to the ray
     # origin): within |x| in ~[1e-12, 1e12] rays must hit; beyond, T overflows to inf or underflows
     # to 0 and the ray may miss (measured: 1e15 and 1e-15 miss), but never produces nan.
-    for name, s, z0, e in (("huge_1e12", 1e12, 3e12, True), ("huge_1e6_offset", 1.0, 1e6, True),
-                           ("tiny_1e-12", 1e-12, 3e-12, True), ("huge_1e15", 1e15, 3e15, None),
-                           ("tiny_1e-15", 1e-15, 3e-15, None), ("huge_1e30", 1e30, 3e30, None),
-                           ("tiny_1e-30", 1e-30, 3e-30, None),
-                           ("denormal_1e-38", 1e-38, 3e-38, None)):
-        vv = (v.astype(np.float64) * s + np.float64([0, 0, z0 if "offset" in name else 0]))
+    for name, s, z0, e in (
+        ("huge_1e12", 1e12, 3e12, True),
+        ("huge_1e6_offset", 1.0, 1e6, True),
+        ("tiny_1e-12", 1e-12, 3e-12, True),
+        ("huge_1e15", 1e15, 3e15, None),
+        ("tiny_1e-15", 1e-15, 3e-15, None),
+        ("huge_1e30", 1e30, 3e30, None),
+        ("tiny_1e-30", 1e-30, 3e-30, None),
+        ("denormal_1e-38", 1e-38, 3e-38, None),
+    ):
+        vv = v.astype(np.float64) * s + np.float64([0, 0, z0 if "offset" in name else 0])
         o, d = _grid_rays(64, 1.0, -1.0, seed=4)
-        o = (o.astype(np.float64) * np.float64([s, s, z0 if "offset" not in name else 1])
-             + np.float64([0, 0, z0 if "offset" in name else 0])).astype(F32)
+        o = (
+            o.astype(np.float64) * np.float64([s, s, z0 if "offset" not in name else 1])
+            + np.float64([0, 0, z0 if "offset" in name else 0])
+        ).astype(F32)
         cases.append(RayCase(name, vv.astype(F32), f, o, d, expect_hit=[e] * 64))
     return {c.name: c for c in cases}
 
@@ -146,14 +180,24 @@ def test_degenerate_case_matches_float64_oracle(name):
     o, d, tm_pad, n = _padded(c)
     r32 = intersect_brute(c.vertices, c.faces, o, d, tm_pad)
     with jax.enable_x64(True):
-        r64 = intersect_brute(c.vertices.astype(np.float64), c.faces, o.astype(np.float64),
-                              d.astype(np.float64), tm_pad.astype(np.float64))
+        r64 = intersect_brute(
+            c.vertices.astype(np.float64),
+            c.faces,
+            o.astype(np.float64),
+            d.astype(np.float64),
+            tm_pad.astype(np.float64),
+        )
         p64, t64 = np.asarray(r64.prim)[:n], np.asarray(r64.t)[:n]
         assert np.asarray(r64.t).dtype == np.float64
     tri = c.vertices.astype(np.float64)[c.faces]
     with np.errstate(all="ignore"):
-        _, b1, b2, det = ray_triangle_f64(c.origins[:, None], c.directions[:, None],
-                                           tri[None, :, 0], tri[None, :, 1], tri[None, :, 2])
+        _, b1, b2, det = ray_triangle_f64(
+            c.origins[:, None],
+            c.directions[:, None],
+            tri[None, :, 0],
+            tri[None, :, 1],
+            tri[None, :, 2],
+        )
         margin = np.minimum(np.minimum(np.abs(b1), np.abs(b2)), np.abs(1 - b1 - b2))
     tm = np.inf if c.tmax is None else float(c.tmax)
     decisive = np.all((margin > 1e-3) | (det == 0) | ~np.isfinite(margin), axis=1) & (tm > 0)
@@ -163,11 +207,16 @@ def test_degenerate_case_matches_float64_oracle(name):
     np.testing.assert_allclose(np.asarray(r32.t)[:n][hit], t64[hit], rtol=1e-5)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeWarning, reason=(
-    "BUG jaxray/accel/bvh.py _half_area (line ~59): box extents are multiplied in float32 (tlo/thi "
-    "are no longer cast to float64), so extents > ~1.8e19 overflow (RuntimeWarning, an error "
-    "under the project's filterwarnings; otherwise inf SAH costs); vertices of 1e30 are valid "
-    "float32 scene input"))
+@pytest.mark.xfail(
+    strict=True,
+    raises=RuntimeWarning,
+    reason=(
+        "BUG jaxray/accel/bvh.py _half_area (line ~59): box extents are multiplied in float32 (tlo/thi "
+        "are no longer cast to float64), so extents > ~1.8e19 overflow (RuntimeWarning, an error "
+        "under the project's filterwarnings; otherwise inf SAH costs); vertices of 1e30 are valid "
+        "float32 scene input"
+    ),
+)
 def test_bvh_build_does_not_overflow_at_1e30():
     v, f = _quad(s=1e30)
     with warnings.catch_warnings():

@@ -38,13 +38,15 @@ def test_float64_render_close_to_float32():
     assert bad == 0 and np.all(np.isfinite(img64))
     assert rel_mse(img64, img32) < 3 * rel_mse(img32b, img32)
 
+
 def test_float64_brute_force_oracle_runs():
     """The oracle (no traversal loop) does run in float64: it is what the degenerate tests use."""
     v, f = shp.cube()
     with jax.enable_x64(True):
         from jaxray.accel import intersect_brute
 
-        h = intersect_brute(v.astype(np.float64), f, np.array([[0.1, 0.2, 5.0]]),
-                            np.array([[0.0, 0.0, -1.0]]))
+        h = intersect_brute(
+            v.astype(np.float64), f, np.array([[0.1, 0.2, 5.0]]), np.array([[0.0, 0.0, -1.0]])
+        )
         assert np.asarray(h.t).dtype == np.float64
         np.testing.assert_allclose(np.asarray(h.t), 4.0, rtol=1e-15)

@@ -46,8 +46,12 @@ def _batch(seed, log_scale, log_offset, zero_axis):
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**31 - 1), log_scale=st.integers(-6, 6), log_offset=st.integers(-6, 6),
-       zero_axis=st.integers(-1, 2))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    log_scale=st.integers(-6, 6),
+    log_offset=st.integers(-6, 6),
+    zero_axis=st.integers(-1, 2),
+)
 def test_triangle_matches_float64_on_decisive_rays(seed, log_scale, log_offset, zero_axis):
     tri, o, d = _batch(seed, log_scale, log_offset, zero_axis)
     hit, t, u, v = (np.asarray(x) for x in _tri(o, d, tri[:, 0], tri[:, 1], tri[:, 2]))
@@ -68,8 +72,12 @@ def test_triangle_matches_float64_on_decisive_rays(seed, log_scale, log_offset, 
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**31 - 1), log_scale=st.integers(-6, 6), log_offset=st.integers(-6, 6),
-       s=st.sampled_from([0.5, 0.25, 1e-3, 1 - 1e-3]))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    log_scale=st.integers(-6, 6),
+    log_offset=st.integers(-6, 6),
+    s=st.sampled_from([0.5, 0.25, 1e-3, 1 - 1e-3]),
+)
 def test_shared_edge_and_vertex_rays_hit_one_of_two_triangles(seed, log_scale, log_offset, s):
     """Two triangles sharing the edge (b, c); rays through the point ``b + s (c - b)`` (inside the
     edge: the end points are corners of the quad, which rays may pass outside of) from random
@@ -102,14 +110,19 @@ def test_shared_edge_and_vertex_rays_hit_one_of_two_triangles(seed, log_scale, l
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**31 - 1), log_scale=st.integers(-6, 6), log_offset=st.integers(-6, 6),
-       zero_axis=st.integers(-1, 2), flat_axis=st.integers(-1, 2))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    log_scale=st.integers(-6, 6),
+    log_offset=st.integers(-6, 6),
+    zero_axis=st.integers(-1, 2),
+    flat_axis=st.integers(-1, 2),
+)
 def test_box_of_a_hit_triangle_is_hit(seed, log_scale, log_offset, zero_axis, flat_axis):
     """Conservativeness: whenever the watertight test hits a triangle at t, the triangle's float32
     bounding box (flat along ``flat_axis``) is hit, with entry <= t up to a few ulps (measured: a
     flat box's entry can exceed the triangle's t by 1-2 ulps; traversal only culls with the entry
-    against the best t, so this can at most change which of two tied faces is reported); and the slab test agrees with
-    float64 on decisive rays. Rays with an exactly-zero direction component starting on a box plane
+    against the best t, so this can at most change which of two tied faces is reported); and the
+    slab test agrees with float64 on decisive rays. Rays with an exactly-zero direction component starting on a box plane
     are excluded (known bug, see test_watertight.py's xfail)."""
     tri, o, d = _batch(seed, log_scale, log_offset, zero_axis)
     if flat_axis >= 0:
