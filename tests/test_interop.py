@@ -180,14 +180,14 @@ def test_unsupported_parts_are_listed_not_dropped():
     cam = Camera(to_world=np.eye(4), width=4, height=4)
     scene = _lamp_scene(cam)
     scene = scene.replace(
-        materials={"grey": RoughMaterial(type="dielectric", roughness=0.3)},
+        materials={"grey": RoughMaterial(type="phong", roughness=0.3)},
         integrator=dataclasses.replace(scene.integrator, type="photon"),
         camera=dataclasses.replace(cam, type="fisheye"),
     )
     d, unsupported = to_mitsuba(scene)
     text = "\n".join(unsupported)
     assert "materials['grey']" in text
-    assert "materials['grey']: type 'dielectric'" in text
+    assert "materials['grey']: type 'phong'" in text
     assert "materials['grey'].roughness = 0.3" in text
     assert "integrator.type 'photon'" in text
     assert "camera.type 'fisheye'" in text
@@ -217,18 +217,14 @@ def test_diffuse_parameters_from_params_are_used():
     assert unsupported == []
     params = mi.traverse(d["back"])
     np.testing.assert_allclose(np.asarray(params["bsdf.brdf_0.reflectance.value"]), [0.2, 0.3, 0.4])
-    eta = Material("dielectric", params=(("eta", 1.5),))
-    _, unsupported = to_mitsuba(_lamp_scene(cam).replace(materials={"grey": eta}))
+    oren = Material("oren_nayar", params=(("sigma", 0.3),))
+    _, unsupported = to_mitsuba(_lamp_scene(cam).replace(materials={"grey": oren}))
     assert unsupported == [
-        "materials['grey']: type 'dielectric' has no Mitsuba export yet; exported as diffuse 0.5"
+        "materials['grey']: type 'oren_nayar' has no Mitsuba equivalent; exported as diffuse 0.5"
     ]
 
 
 def test_exported_specular_materials_render_like_jaxray():
-    import dataclasses
-
-    from jaxray.scene.description import Material
-
     mi.set_variant("scalar_rgb")
     scene = jaxray.load_scene("cornell-box")
     gold = Material("roughconductor", params=(("alpha", 0.15), ("distribution", "ggx"),
