@@ -184,13 +184,14 @@ def figure(path: Path, cases: dict) -> None:
         "o-",
         label="closed box: leaking pixels",
     )
-    rows = [r for r in cases["lit_plane"]["translate"] if r["translate"] > 0]
-    ax.semilogx(
-        [r["translate"] for r in rows],
-        [r["dark_pixels"] for r in rows],
-        "s-",
-        label="lit plane: acne pixels",
-    )
+    for key, mk in (("lit_plane", "s-"), ("lit_plane_grazing", "^--")):
+        rows = [r for r in cases[key]["translate"] if r["translate"] > 0]
+        ax.semilogx(
+            [r["translate"] for r in rows],
+            [r["dark_pixels"] for r in rows],
+            mk,
+            label=f"{key}: acne pixels",
+        )
     ax.set_xlabel("translation (scene units)")
     ax.legend(fontsize=8)
     ax.set_title("light leaks and acne")
@@ -226,8 +227,8 @@ def report_md(res: dict) -> str:
         "## Translation (rel. MSE = sum (x-y)^2 / sum y^2 vs the untranslated render, same seed)",
         "",
         "| translation | cornell rel. MSE | furnace mean rel. err | closed box leak px | "
-        "lit plane acne px (min ratio) | NaN/Inf px |",
-        "|---|---|---|---|---|---|",
+        "lit plane acne px (min ratio) | grazing-lit plane acne px (min ratio) | NaN/Inf px |",
+        "|---|---|---|---|---|---|---|",
     ]
     c = res["cases"]
     for i, r in enumerate(c["cornell"]["translate"]):
@@ -236,18 +237,20 @@ def report_md(res: dict) -> str:
             c["closed_box"]["translate"][i],
             c["lit_plane"]["translate"][i],
         )
+        gz = c["lit_plane_grazing"]["translate"][i]
         nf = sum(x["translate"][i]["nonfinite_pixels"] for x in c.values())
         L.append(
             f"| {r['translate']:g} | {r['rel_mse']:.2e} | {fu['rel_err_mean']:.2e} | "
-            f"{cb['leak_pixels']} | {lp['dark_pixels']} ({lp['min_ratio']:.3f}) | {nf} |"
+            f"{cb['leak_pixels']} | {lp['dark_pixels']} ({lp['min_ratio']:.3f}) | "
+            f"{gz['dark_pixels']} ({gz['min_ratio']:.3f}) | {nf} |"
         )
     L += [
         "",
         "## Scale",
         "",
         "| scale | cornell rel. MSE | furnace mean rel. err | closed box leak px |"
-        " lit plane acne px | NaN/Inf px |",
-        "|---|---|---|---|---|---|",
+        " lit plane acne px | grazing-lit plane acne px | NaN/Inf px |",
+        "|---|---|---|---|---|---|---|",
     ]
     for i, r in enumerate(c["cornell"]["scale"]):
         fu, cb, lp = (
@@ -255,10 +258,11 @@ def report_md(res: dict) -> str:
             c["closed_box"]["scale"][i],
             c["lit_plane"]["scale"][i],
         )
+        gz = c["lit_plane_grazing"]["scale"][i]
         nf = sum(x["scale"][i]["nonfinite_pixels"] for x in c.values())
         L.append(
             f"| {r['scale']:g} | {r['rel_mse']:.2e} | {fu['rel_err_mean']:.2e} | "
-            f"{cb['leak_pixels']} | {lp['dark_pixels']} | {nf} |"
+            f"{cb['leak_pixels']} | {lp['dark_pixels']} | {gz['dark_pixels']} | {nf} |"
         )
     L += [
         "",

@@ -242,7 +242,7 @@ PLANE_ALBEDO = 0.5
 PLANE_INTENSITY = 1.0
 
 
-def lit_plane(width: int = 16) -> Scene:
+def lit_plane(width: int = 16, light=(0.0, 0.0, PLANE_LIGHT_HEIGHT), intensity=PLANE_INTENSITY) -> Scene:
     """Diffuse square z = 0 (half-size 1, front +z) lit head-on by a point light at height 4 and
     seen from above through an orthographic camera (``max_depth=2``: direct light only)."""
     v, f = shp.rectangle()
@@ -260,7 +260,7 @@ def lit_plane(width: int = 16) -> Scene:
             far_clip=10.0,
         ),
         point_lights=(
-            PointLight(position=(0.0, 0.0, PLANE_LIGHT_HEIGHT), intensity=(PLANE_INTENSITY,) * 3),
+            PointLight(position=tuple(map(float, light)), intensity=(float(intensity),) * 3),
         ),
         integrator=IntegratorSettings(max_depth=2, rr_depth=2, spp_per_pass=8),
         spp=8,
@@ -268,19 +268,27 @@ def lit_plane(width: int = 16) -> Scene:
     ).validate()
 
 
-def lit_plane_analytic(width: int = 16, samples: int = 16) -> np.ndarray:
+#: Grazing variant: light 10 units to the side at height 0.3 (elevation ~1.7 degrees).
+GRAZING_LIGHT = (-10.0, 0.0, 0.3)
+GRAZING_INTENSITY = 1000.0
+
+
+def lit_plane_analytic(
+    width: int = 16, samples: int = 16, light=(0.0, 0.0, PLANE_LIGHT_HEIGHT),
+    intensity=PLANE_INTENSITY,
+) -> np.ndarray:
     """Pixel means of ``albedo / pi * I * cos / r^2`` on :func:`lit_plane` (film positions on a
-    ``samples``² grid per pixel; the function is smooth, so this is the reference to ~1e-3)."""
+    ``samples``^2 grid per pixel; the function is smooth, so this is the reference to ~1e-3)."""
     half = 0.9 * PLANE_HALF
     g = (np.arange(samples) + 0.5) / samples
-    px = (np.arange(width)[:, None] + g[None, :]).reshape(-1) / width  # film x in [0, 1]
-    # Mitsuba's camera: film column 0 is at camera +x; camera looks down -z with up +y.
-    x = (1.0 - 2.0 * px) * half
-    y = (1.0 - 2.0 * px) * half
-    X, Y = np.meshgrid(x, y)  # rows: film y, cols: film x (world coordinates up to a flip)
-    h = PLANE_LIGHT_HEIGHT
-    r2 = X**2 + Y**2 + h * h
-    e = PLANE_INTENSITY * h / r2**1.5
+    f = (np.arange(width)[:, None] + g[None, :]).reshape(-1) / width  # film coordinate in [0, 1]
+    # Camera at +z looking down -z, up +y: Mitsuba's camera +x (film column 0) is world -x.
+    xw = (2.0 * f - 1.0) * half
+    yw = (1.0 - 2.0 * f) * half
+    X, Y = np.meshgrid(xw, yw)  # rows: film y, columns: film x
+    lx, ly, h = light
+    r2 = (X - lx) ** 2 + (Y - ly) ** 2 + h * h
+    e = intensity * h / r2**1.5
     L = PLANE_ALBEDO / np.pi * e
     L = L.reshape(width, samples, width, samples).mean(axis=(1, 3))
     return np.repeat(L[:, :, None], 3, axis=2)
@@ -365,8 +373,8 @@ def _measure_leak(img, ref):
     return {"leak_pixels": int(np.sum(np.any(img != 0, axis=-1))), "max": float(np.max(img))}
 
 
-def _measure_acne(img, ref):
-    a = lit_plane_analytic(img.shape[1])
+def _measure_acne(img, ref, **light):
+    a = lit_plane_analytic(img.shape[1], **light)
     ratio = img[..., 0] / a[..., 0]
     return {
         "min_ratio": float(ratio.min()),
@@ -409,6 +417,16 @@ SCENE_CASES: dict[str, SceneCase] = {
             _measure_acne,
             lambda m: m["dark_pixels"] == 0 and m["min_ratio"] > 0.97,
             "point-lit diffuse plane vs analytic irradiance (acne = dark pixels)",
+        ),
+        SceneCase(
+            "lit_plane_grazing",
+            lambda: lit_plane(light=GRAZING_LIGHT, intensity=GRAZING_INTENSITY),
+            8,
+            lambda img, ref: _measure_acne(
+                img, ref, light=GRAZING_LIGHT, intensity=GRAZING_INTENSITY
+            ),
+            lambda m: m["dark_pixels"] == 0 and m["min_ratio"] > 0.97,
+            "the same plane lit at ~1.7 degrees elevation (acne-prone)",
         ),
     )
 }

@@ -20,6 +20,7 @@ HOLDS = {
     "furnace": {"translate": (1e2,), "scale": (1e-2, 1e2, 1e4)},
     "closed_box": {"translate": (1e2, 1e3, 1e4), "scale": SCALES},
     "lit_plane": {"translate": (1e2, 1e4, 1e6), "scale": (1e-4, 1e4)},
+    "lit_plane_grazing": {"translate": (1e2, 1e4), "scale": (1e-4, 1e4)},
 }
 PARAMS = [(c, w, v) for c, d in HOLDS.items() for w, vs in d.items() for v in vs]
 
