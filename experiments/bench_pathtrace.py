@@ -1,9 +1,11 @@
 """Path tracing the Mitsuba Cornell box: jaxray against Mitsuba 3 (llvm_ad_rgb), one run.
 
 Measures samples/s of both renderers on the same scene (``cornell/mitsuba3_cbox/cbox-rgb.xml``,
-256x256, max depth 6, both cores each), jaxray's compile time, and accuracy: the PSNR of each
-renderer at 64/256/1024 spp against a Mitsuba reference at 16,384 spp (cached under
-``--cache``), so an unbiased jaxray shows the same PSNR as Mitsuba at equal spp.
+256x256, max depth 6, both cores each) for each jaxray structure (``--accels``), jaxray's compile
+time, and accuracy: the PSNR of each renderer at 64/256/1024 spp against a Mitsuba reference at
+16,384 spp (cached under ``--cache``), so an unbiased jaxray shows the same PSNR as Mitsuba at
+equal spp. Each Mitsuba image is timed after a warm-up render (its JIT compile excluded, as
+jaxray's compile is reported apart).
 
     python experiments/bench_pathtrace.py --out results/pathtrace.json
 """
@@ -45,6 +47,10 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, nargs="+", default=[64, 256, 1024])
     ap.add_argument("--ref-spp", type=int, default=16384)
     ap.add_argument("--speed-spp", type=int, default=64)
+    ap.add_argument("--accels", nargs="+", default=["bvh", "brute"],
+                    help="structures timed at --speed-spp")
+    ap.add_argument("--accuracy-accel", default="brute",
+                    help="structure rendered at every --spp for the PSNR comparison")
     args = ap.parse_args(argv)
 
     xml = data_path("cornell", "mitsuba3_cbox", "cbox-rgb.xml")
@@ -68,11 +74,17 @@ def main(argv=None) -> int:
     )
 
     rows = []
-    for spp in sorted(set(args.spp) | {args.speed_spp}):
-        mi_img, mi_s = mitsuba_render(mi, xml, args.res, spp, args.max_depth, seed=spp)
-        jr = jaxray.render(scene, spp=spp, seed=spp, progress=False)
+    plan = [(spp, args.accuracy_accel) for spp in sorted(set(args.spp))]
+    plan += [(args.speed_spp, a) for a in args.accels if (args.speed_spp, a) not in plan]
+    mitsuba_cache: dict[int, tuple] = {}
+    for spp, accel in sorted(plan):
+        if spp not in mitsuba_cache:
+            mitsuba_cache[spp] = mitsuba_render(mi, xml, args.res, spp, args.max_depth, seed=spp)
+        mi_img, mi_s = mitsuba_cache[spp]
+        jr = jaxray.render(scene.replace(accel=accel), spp=spp, seed=spp, progress=False)
         row = {
             "spp": spp,
+            "accel": accel,
             "mitsuba_s": mi_s,
             "mitsuba_samples_per_s": args.res**2 * spp / mi_s,
             "jaxray_s": jr.stats["time_s"],
@@ -88,7 +100,7 @@ def main(argv=None) -> int:
         row["psnr_gap_db"] = row["jaxray_psnr"] - row["mitsuba_psnr"]
         rows.append(row)
         print(
-            f"spp {spp:5d}: jaxray {row['jaxray_samples_per_s'] / 1e6:6.3f} Ms/s "
+            f"spp {spp:5d} {accel:5s}: jaxray {row['jaxray_samples_per_s'] / 1e6:6.3f} Ms/s "
             f"(compile {row['jaxray_compile_s']:.1f} s)  mitsuba "
             f"{row['mitsuba_samples_per_s'] / 1e6:6.3f} Ms/s  ratio {row['speed_ratio']:.3f}  "
             f"PSNR jaxray {row['jaxray_psnr']:.2f} mitsuba {row['mitsuba_psnr']:.2f} dB",

@@ -70,6 +70,7 @@ def pathtrace_section(data) -> str:
             data["rows"],
             [
                 ("spp", "spp"),
+                ("accel", "jaxray accel"),
                 ("jaxray_samples_per_s", "jaxray samples/s"),
                 ("mitsuba_samples_per_s", "Mitsuba samples/s"),
                 ("speed_ratio", "ratio"),
