@@ -17,11 +17,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 
-#: (script, output JSON, extra arguments) in the order they are run by --run.
+#: (script, arguments) in the order they are run by --run.
 BENCHMARKS = [
-    ("experiments/bench_traversal.py", "traversal.json", []),
-    ("experiments/bench_pathtrace.py", "pathtrace.json", []),
-    ("experiments/stress.py", "stress.json", []),
+    ("experiments/bench_traversal.py", ["--out", "results/traversal.json"]),
+    ("experiments/bench_pathtrace.py", ["--out", "results/pathtrace.json"]),
+    ("experiments/bench_features.py", ["--out", "results/features.json"]),
+    ("experiments/stress.py", ["--out", "results"]),
 ]
 
 
@@ -44,15 +45,52 @@ def _table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
 
 
 def traversal_section(data) -> str:
-    out = ["## Ray traversal: jaxray BVH vs Mitsuba 3 `ray_intersect`", ""]
-    out.append("Command: `python experiments/bench_traversal.py --out results/traversal.json`")
-    out.append("")
-    out.append("```json")
-    out.append(json.dumps({k: v for k, v in data.items() if k != "rows"}, indent=1)[:4000])
-    out.append("```")
-    if isinstance(data.get("rows"), list) and data["rows"]:
-        cols = [(k, k) for k in data["rows"][0]]
-        out += ["", _table(data["rows"], cols)]
+    m = data["machine"]
+    out = [
+        "## Ray traversal: jaxray BVH vs Mitsuba 3 `scene.ray_intersect` (llvm_ad_rgb)",
+        "",
+        "Command: `python experiments/bench_traversal.py --out results/traversal.json`",
+        "",
+        f"Mesh: `{Path(data['mesh']['path']).name}` ({data['mesh']['n_triangles']:,} triangles); "
+        f"jaxray on {len(m['jax_devices'])} host devices, Mitsuba on "
+        f"{data['build'].get('mitsuba_threads', '?')} threads; load average at start/end "
+        f"{m['load_avg_at_start'][0]:.1f}/{m['load_avg_at_end'][0]:.1f}.",
+        "",
+    ]
+    rows = []
+    for key in ("coherent", "incoherent", "shadow"):
+        r = data[key]
+        agree = r.get("vs_mitsuba", {}).get("hit_miss_agree", r.get("agree_vs_mitsuba"))
+        rows.append(
+            {
+                "rays": key,
+                "n": r["n_rays"],
+                "jaxray Mrays/s": r["jaxray_mrays_s"],
+                "Mitsuba Mrays/s": r["mitsuba_mrays_s"],
+                "ratio": r["ratio_jaxray_over_mitsuba"],
+                "agreement with Mitsuba": agree,
+                "max rel. t error": r.get("vs_mitsuba", {}).get("max_rel_t_err", ""),
+                "compile s": r["jaxray_compile_s"],
+            }
+        )
+    out.append(_table(rows, [(k, k) for k in rows[0]]))
+    builds = [("bunny", data["build"])]
+    if "build_subdivided" in data and "jaxray_s" in data["build_subdivided"]:
+        builds.append(("bunny subdivided", data["build_subdivided"]))
+    brow = [
+        {
+            "mesh": name,
+            "triangles": b.get("n_triangles", data["mesh"]["n_triangles"]),
+            "jaxray build s": b["jaxray_s"],
+            "Mitsuba build s": b["mitsuba_s"],
+            "jaxray / Mitsuba": b["ratio_jaxray_over_mitsuba"],
+            "bytes/triangle": b.get("bytes_per_triangle", ""),
+        }
+        for name, b in builds
+    ]
+    out += ["", _table(brow, [(k, k) for k in brow[0]])]
+    if "note" in data.get("build_subdivided", {}):
+        out += ["", data["build_subdivided"]["note"]]
     return "\n".join(out)
 
 
@@ -84,15 +122,37 @@ def pathtrace_section(data) -> str:
     return "\n".join(out)
 
 
+def features_section(data) -> str:
+    return "\n".join(
+        [
+            "## Compiling only the BSDF kinds a scene uses",
+            "",
+            "Command: `python experiments/bench_features.py --out results/features.json`",
+            "",
+            f"Cornell box {data['resolution']}x{data['resolution']}, {data['spp']} spp; the second "
+            "row adds one hidden triangle of every other BSDF kind (same image: relMSE "
+            f"{data['relmse_between_images']:.2g}).",
+            "",
+            _table(data["rows"], [(k, k) for k in data["rows"][0]]),
+            "",
+            f"Skipping unused kinds: {data['speedup_of_skipping']:.2f}x samples/s, compile "
+            f"{1 / data['compile_ratio']:.2f}x the time.",
+        ]
+    )
+
+
 def stress_section(data) -> str:
     md = RESULTS / "stress.md"
     body = md.read_text() if md.is_file() else json.dumps(data, indent=1)[:4000]
+    # The report's own headings sit one level below this section's.
+    body = "\n".join("##" + ln if ln.startswith("#") else ln for ln in body.splitlines())
     return "## Numerical stress suite\n\nCommand: `python experiments/stress.py`\n\n" + body
 
 
 SECTIONS = [
     ("traversal.json", traversal_section),
     ("pathtrace.json", pathtrace_section),
+    ("features.json", features_section),
     ("stress.json", stress_section),
 ]
 
@@ -102,8 +162,8 @@ def main(argv=None) -> int:
     ap.add_argument("--run", action="store_true", help="rerun every benchmark first")
     args = ap.parse_args(argv)
     if args.run:
-        for script, out, extra in BENCHMARKS:
-            cmd = [sys.executable, str(ROOT / script), "--out", str(RESULTS / out), *extra]
+        for script, extra in BENCHMARKS:
+            cmd = [sys.executable, str(ROOT / script), *extra]
             print("+", " ".join(cmd), flush=True)
             subprocess.run(cmd, check=True, cwd=ROOT)
     parts = [

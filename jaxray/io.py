@@ -88,7 +88,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
                     )
         except JaxrayError:
             raise
-        except Exception as e:  # the OpenEXR bindings raise bare RuntimeErrors
+        except Exception as e:  # noqa: BLE001 (the OpenEXR bindings raise bare RuntimeErrors)
             raise JaxrayError(f"{path}: cannot read EXR ({e})") from None
         return np.asarray(img, np.float32)
     if suffix == ".png":

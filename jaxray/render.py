@@ -109,17 +109,16 @@ def _load_checkpoint(path: Path, fingerprint: str, shape):
             return int(z["passes"]), np.asarray(z["sum"], np.float32), float(z["time_s"])
     except JaxrayError:
         raise
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 (any unreadable npz: corrupt, truncated, not a zip)
         raise JaxrayError(f"{path}: unreadable checkpoint ({e}); remove it to start over") from None
 
 
 def _save_checkpoint(path: Path, fingerprint: str, passes: int, total, time_s: float):
     from .io import atomic_path
 
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, fingerprint=fingerprint, passes=passes, sum=np.asarray(total),
-                     time_s=time_s)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, fingerprint=fingerprint, passes=passes, sum=np.asarray(total),
+                 time_s=time_s)
 
 
 def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int | None):

@@ -160,7 +160,7 @@ class BruteForce(AbstractAccel):
             j = jnp.argmin(t, axis=1)
             tj = jnp.take_along_axis(t, j[:, None], 1)[:, 0]
             hit = jnp.isfinite(tj)
-            pick = lambda a: jnp.take_along_axis(a, j[:, None], 1)[:, 0]  # noqa: E731
+            pick = lambda a: jnp.take_along_axis(a, j[:, None], 1)[:, 0]
             uv = jnp.where(hit[:, None], jnp.stack([pick(u), pick(v)], -1), 0)
             bt, bp, buv = out
             return (
@@ -196,5 +196,5 @@ def build_brute(vertices, faces, *, block: int = 1024) -> BruteForce:
         tri, ids = np.zeros((1, 3, 3), dt), np.full((1,), -1, np.int32)
     else:
         tri, ids = vertices.astype(dt)[faces[keep]], keep.astype(np.int32)
-    stats = {"kind": "brute", "num_triangles": int(len(keep)), "build_s": time.perf_counter() - t0}
+    stats = {"kind": "brute", "num_triangles": len(keep), "build_s": time.perf_counter() - t0}
     return BruteForce(jnp.asarray(tri), jnp.asarray(ids), int(block), stats)

@@ -136,7 +136,7 @@ def _sample_light(scene: SceneArrays, p, u):
         wi, li, pdf, ok, y = outs[0]
         return wi, li[0], pdf, ok, y
     is_area = idx < n_area
-    pick_ = lambda a, b: jnp.where(is_area, a, b)  # noqa: E731
+    pick_ = lambda a, b: jnp.where(is_area, a, b)
     (wa, la, pa, oa, ya), (wp, lp, pp, op, yp) = outs
     return pick_(wa, wp), pick_(la, lp)[0], pick_(pa, pp), pick_(oa, op), pick_(ya, yp)
 

@@ -7,8 +7,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .base import AbstractBSDF, BSDFSample, as_bool, as_float, safe_div, side_scale
-from .fresnel import fresnel_conductor, reflect, reflect_about
-from .microfacet import GGX, AbstractMicrofacetDistribution, half_vector
+from .fresnel import fresnel_conductor, reflect
+from .microfacet import (
+    GGX,
+    AbstractMicrofacetDistribution,
+    half_vector,
+    sample_microfacet_reflection,
+)
 
 #: name -> (eta RGB, k RGB), from Mitsuba 3.9.1 scalar_rgb ``conductor`` with ``material=...``.
 CONDUCTOR_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
@@ -150,18 +155,4 @@ class RoughConductor(AbstractBSDF):
         return jnp.where(ok, safe_div(self.distribution.pdf(wo, h), 4.0 * jnp.dot(wo, h)), 0.0)
 
     def sample(self, wo, u):
-        s = side_scale(self.two_sided, wo)
-        wo_f = wo * s
-        m = self.distribution.sample(wo_f, u[:2])
-        wi = reflect_about(wo_f, m)
-        woh = jnp.dot(wo_f, m)
-        pdf = safe_div(self.distribution.pdf(wo_f, m), 4.0 * woh)
-        ok = (wo_f[2] > 0) & (wi[2] > 0) & (woh > 0) & (pdf > 0)
-        weight = safe_div(self._value(wo_f, wi, m), pdf)
-        return BSDFSample(
-            wi=wi * s,
-            pdf=jnp.where(ok, pdf, 0.0),
-            weight=jnp.where(ok, weight, 0.0),
-            delta=jnp.asarray(False),
-            eta=jnp.ones((), wi.dtype),
-        )
+        return sample_microfacet_reflection(self.distribution, self.two_sided, wo, u, self._value)

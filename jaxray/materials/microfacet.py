@@ -162,6 +162,27 @@ class GGX(AbstractMicrofacetDistribution):
         return safe_div(self.G1(wo, m) * jnp.maximum(jnp.dot(wo, m), 0.0) * self.D(m), wo[2])
 
 
+def sample_microfacet_reflection(dist, two_sided, wo, u, value) -> BSDFSample:
+    """Reflection off a microfacet normal drawn from ``dist``; ``value(wo, wi, m)`` is the
+    model's f * cos(theta_i) in the (possibly mirrored) front frame. Shared by every microfacet
+    reflection model."""
+    s = side_scale(two_sided, wo)
+    wo_f = wo * s
+    m = dist.sample(wo_f, u[:2])
+    wi = reflect_about(wo_f, m)
+    woh = jnp.dot(wo_f, m)
+    pdf = safe_div(dist.pdf(wo_f, m), 4.0 * woh)
+    ok = (wo_f[2] > 0) & (wi[2] > 0) & (woh > 0) & (pdf > 0)
+    weight = safe_div(value(wo_f, wi, m), pdf)
+    return BSDFSample(
+        wi=wi * s,
+        pdf=jnp.where(ok, pdf, 0.0),
+        weight=jnp.where(ok, weight, 0.0),
+        delta=jnp.asarray(False),
+        eta=jnp.ones((), wi.dtype),
+    )
+
+
 def _microfacet_reflection_pdf(dist, wo, wi):
     h, okh = half_vector(wo, wi)
     ok = (wo[2] > 0) & (wi[2] > 0) & okh & (jnp.dot(wo, h) > 0)
@@ -213,18 +234,4 @@ class TorranceSparrow(AbstractBSDF):
         return _microfacet_reflection_pdf(self.distribution, wo * s, wi * s)
 
     def sample(self, wo, u):
-        s = side_scale(self.two_sided, wo)
-        wo_f = wo * s
-        m = self.distribution.sample(wo_f, u[:2])
-        wi = reflect_about(wo_f, m)
-        woh = jnp.dot(wo_f, m)
-        pdf = safe_div(self.distribution.pdf(wo_f, m), 4.0 * woh)
-        ok = (wo_f[2] > 0) & (wi[2] > 0) & (woh > 0) & (pdf > 0)
-        weight = safe_div(self._fg(wo_f, wi, m), pdf)
-        return BSDFSample(
-            wi=wi * s,
-            pdf=jnp.where(ok, pdf, 0.0),
-            weight=jnp.where(ok, weight, 0.0),
-            delta=jnp.asarray(False),
-            eta=jnp.ones((), wi.dtype),
-        )
+        return sample_microfacet_reflection(self.distribution, self.two_sided, wo, u, self._fg)

@@ -10,7 +10,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float, Int
 
 from ..accel import AbstractAccel, build_accel
 from ..materials.base import AbstractBSDF
@@ -25,7 +25,7 @@ class CameraArrays(eqx.Module):
     to_world: Float[Array, "4 4"]
     #: Tangents of the half field of view along camera x and y (perspective), or the half-extents
     #: of the view in world units (orthographic).
-    half_extent: Float[Array, "2"]
+    half_extent: Float[Array, 2]
     near_clip: Float[Array, ""]
     far_clip: Float[Array, ""]
     orthographic: bool = eqx.field(static=True)
@@ -151,12 +151,12 @@ def scene_arrays(
         point_position=jnp.asarray(pos, dtype),
         point_intensity=jnp.asarray(inten, dtype),
         camera=camera_arrays(scene.camera, dtype),
-        num_area_lights=int(len(emissive)),
-        num_point_lights=int(len(pos)),
+        num_area_lights=len(emissive),
+        num_point_lights=len(pos),
     )
     stats = {
         "accel_build_s": build_s,
-        "num_triangles": int(len(faces)),
+        "num_triangles": len(faces),
         "bsdf_kinds": [type(t).__name__ for t in tables],
     }
     return arrays, stats

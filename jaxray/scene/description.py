@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import SceneError
-
 from ..materials.registry import DELTA_TYPES, REGISTRY, TRANSMISSIVE_TYPES, make, parameter_names
 
 #: Material types the renderer knows (``jaxray.materials.REGISTRY``). Loaders reject other names.
@@ -51,7 +50,7 @@ class Material:
         """The BSDF Module (parameters validated: ValueError naming the parameter)."""
         return make(self.type, **self.parameters())
 
-    def _checked(self) -> "Material":
+    def _checked(self) -> Material:
         self.bsdf()
         return self
 
@@ -123,7 +122,7 @@ class Scene:
     #: Where the scene came from (file path or built-in name), used in error messages.
     source: str = "<memory>"
 
-    def replace(self, **changes) -> "Scene":
+    def replace(self, **changes) -> Scene:
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ derived, host side
@@ -143,7 +142,7 @@ class Scene:
         return int(sum(len(s.faces) for s in self.shapes))
 
     @property
-    def features(self) -> "SceneFeatures":
+    def features(self) -> SceneFeatures:
         return SceneFeatures(
             material_types=tuple(sorted({self.materials[s.material].type for s in self.shapes})),
             has_area_lights=any(s.emission is not None for s in self.shapes),
@@ -154,7 +153,7 @@ class Scene:
             ),
         )
 
-    def validate(self) -> "Scene":
+    def validate(self) -> Scene:
         """Check cross references and values; raise :class:`SceneError` naming the field."""
         where = self.source
         if not self.shapes:
