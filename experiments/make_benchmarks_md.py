@@ -133,7 +133,15 @@ def features_section(data) -> str:
             "row adds one hidden triangle of every other BSDF kind (same image: relMSE "
             f"{data['relmse_between_images']:.2g}).",
             "",
-            _table(data["rows"], [(k, k) for k in data["rows"][0]]),
+            _table(
+                data["rows"],
+                [
+                    ("variant", "variant"),
+                    ("bsdf_kinds", "BSDF kinds compiled"),
+                    ("compile_s", "compile s"),
+                    ("samples_per_s", "samples/s"),
+                ],
+            ),
             "",
             f"Skipping unused kinds: {data['speedup_of_skipping']:.2f}x samples/s, compile "
             f"{1 / data['compile_ratio']:.2f}x the time.",
