@@ -2,8 +2,10 @@
 
 Semantics follow Mitsuba 3's ``path`` integrator so images agree in expectation: ``max_depth``
 counts path segments (1 = emitters seen directly, 2 = direct illumination), Russian roulette starts
-at ``rr_depth`` with continuation probability ``min(max(beta), 0.95)``, BSDF and emitter sampling are
-combined with the power heuristic, one-sided area emitters radiate on the front of their faces.
+at ``rr_depth`` with continuation probability ``min(max(beta) * eta**2, 0.95)`` (``eta`` the product
+of the refractions' relative IORs), BSDF and emitter sampling are combined with the power
+heuristic, one-sided area emitters radiate on the front of their faces. Delta lobes get no
+next-event estimation (their ``eval`` is zero, so no shadow ray is traced for them).
 
 The integrator is a wavefront loop: all paths of a batch advance one bounce per iteration, and each
 bounce makes one batched closest-hit query and one batched shadow query. Paths that ended are passed
