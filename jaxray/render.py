@@ -18,7 +18,7 @@ from tqdm.auto import tqdm
 
 from ._errors import JaxrayError, SceneError
 from ._sharding import devices, map_batch
-from .integrators.path import PathIntegrator
+from .integrators.registry import make
 from .scene.arrays import SceneArrays, scene_arrays
 from .scene.description import Scene
 
@@ -31,12 +31,10 @@ class RenderResult:
 
 
 def make_integrator(scene: Scene, integrator: str | None = None, **overrides):
-    name = integrator or scene.integrator.type
-    if name != "path":
-        raise SceneError(f"{scene.source}: integrator {name!r} is not available; expected 'path'")
-    settings = {"max_depth": scene.integrator.max_depth, "rr_depth": scene.integrator.rr_depth}
-    settings.update(overrides)
-    return PathIntegrator(**settings)
+    """The integrator for ``scene`` (its settings; ``integrator`` names another type)."""
+    if integrator is not None:
+        overrides["type"] = integrator
+    return make(scene.integrator, scene.source, **overrides)
 
 
 #: Bytes one path of a pass holds at the pass's peak (path state, hit records, shadow rays, random
@@ -123,6 +121,8 @@ def _save_checkpoint(path: Path, fingerprint: str, passes: int, total, time_s: f
 
 def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int | None):
     h, w = arrays.camera.height, arrays.camera.width
+    if hasattr(integrator, "render_pass"):
+        return jax.jit(lambda arrays, key: integrator.render_pass(arrays, key, spp_pass))
 
     def one_pass(arrays, key):
         idx = jnp.arange(h * w * spp_pass, dtype=jnp.int32)
@@ -227,7 +227,7 @@ def render(
         nonfinite_samples=nonfinite,
         devices=len(devices()[: num_devices or None]),
         integrator=type(integ).__name__,
-        max_depth=integ.max_depth,
+        max_depth=getattr(integ, "max_depth", None),
         resolution=[w, h],
     )
     return RenderResult(image=image, stats=stats)

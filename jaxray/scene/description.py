@@ -13,13 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import SceneError
+from ..integrators.registry import INTEGRATORS
 from ..materials.registry import DELTA_TYPES, REGISTRY, TRANSMISSIVE_TYPES, make, parameter_names
 
 #: Material types the renderer knows (``jaxray.materials.REGISTRY``). Loaders reject other names.
 MATERIAL_TYPES = tuple(sorted(REGISTRY))
 CAMERA_TYPES = ("perspective", "orthographic")
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
-INTEGRATOR_TYPES = ("path",)
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,9 @@ class IntegratorSettings:
     rr_depth: int = 5
     #: Samples per pixel taken by one pass of the progressive loop.
     spp_per_pass: int = 4
+    #: Integrator-specific settings as sorted ``(name, value)`` pairs (hashable); checked against
+    #: the integrator's fields by ``jaxray.integrators.registry.make``.
+    params: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -185,9 +188,9 @@ class Scene:
         if c.fov_axis not in FOV_AXES:
             raise SceneError(f"{where}: camera.fov_axis is {c.fov_axis!r}; expected one of {FOV_AXES}")
         it = self.integrator
-        if it.type not in INTEGRATOR_TYPES:
+        if it.type not in INTEGRATORS:
             raise SceneError(
-                f"{where}: integrator.type is {it.type!r}; expected one of {INTEGRATOR_TYPES}"
+                f"{where}: integrator.type is {it.type!r}; expected one of {tuple(INTEGRATORS)}"
             )
         if it.max_depth < 1:
             raise SceneError(f"{where}: integrator.max_depth is {it.max_depth}; expected >= 1")

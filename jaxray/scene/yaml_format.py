@@ -6,6 +6,7 @@ e.g. ``scene.yaml:14: shapes[2].material: 'wite' is not defined; did you mean 'w
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import os
 from collections.abc import Mapping
@@ -17,11 +18,11 @@ import yaml
 
 from .._errors import SceneError
 from ..accel import ACCEL_KINDS
+from ..integrators.registry import INTEGRATORS, integrator_class
 from . import shapes as shp
 from .description import (
     CAMERA_TYPES,
     FOV_AXES,
-    INTEGRATOR_TYPES,
     MATERIAL_TYPES,
     Camera,
     IntegratorSettings,
@@ -524,16 +525,33 @@ def _camera(d: Any, at: _At) -> Camera:
 
 
 def _integrator(d: Any, at: _At) -> IntegratorSettings:
+    """``type``, ``max_depth``, ``rr_depth``, ``spp_per_pass``; any other key is a parameter of
+    the named integrator (checked against its fields when the integrator is made)."""
     d = _mapping(d, at, "an integrator mapping {type: path, max_depth: ...}")
-    _check_keys(d, ("type", "max_depth", "rr_depth", "spp_per_pass"), at)
     dflt = IntegratorSettings()
+    typ = _choice(d.get("type", dflt.type), tuple(INTEGRATORS), at.key(d, "type"))
+    cls = integrator_class(typ)
+    common = ("type", "max_depth", "rr_depth", "spp_per_pass")
+    own = tuple(
+        f.name for f in dataclasses.fields(cls) if f.name not in common and not f.name.startswith("_")
+    )
+    _check_keys(d, common + own, at)
+    params = []
+    for k in sorted(set(d) - set(common)):
+        v = d[k]
+        if isinstance(v, list):
+            v = tuple(v)
+        if not isinstance(v, (bool, int, float, str, tuple)) or v is None:
+            raise at.key(d, k).error("expected a number, string, boolean or list")
+        params.append((k, v))
     return IntegratorSettings(
-        type=_choice(d.get("type", dflt.type), INTEGRATOR_TYPES, at.key(d, "type")),
+        type=typ,
         max_depth=_int(d.get("max_depth", dflt.max_depth), at.key(d, "max_depth"), lo=1),
         rr_depth=_int(d.get("rr_depth", dflt.rr_depth), at.key(d, "rr_depth"), lo=1),
         spp_per_pass=_int(
             d.get("spp_per_pass", dflt.spp_per_pass), at.key(d, "spp_per_pass"), lo=1
         ),
+        params=tuple(params),
     )
 
 
