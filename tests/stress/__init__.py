@@ -242,7 +242,9 @@ PLANE_ALBEDO = 0.5
 PLANE_INTENSITY = 1.0
 
 
-def lit_plane(width: int = 16, light=(0.0, 0.0, PLANE_LIGHT_HEIGHT), intensity=PLANE_INTENSITY) -> Scene:
+def lit_plane(
+    width: int = 16, light=(0.0, 0.0, PLANE_LIGHT_HEIGHT), intensity=PLANE_INTENSITY
+) -> Scene:
     """Diffuse square z = 0 (half-size 1, front +z) lit head-on by a point light at height 4 and
     seen from above through an orthographic camera (``max_depth=2``: direct light only)."""
     v, f = shp.rectangle()
@@ -274,7 +276,9 @@ GRAZING_INTENSITY = 1000.0
 
 
 def lit_plane_analytic(
-    width: int = 16, samples: int = 16, light=(0.0, 0.0, PLANE_LIGHT_HEIGHT),
+    width: int = 16,
+    samples: int = 16,
+    light=(0.0, 0.0, PLANE_LIGHT_HEIGHT),
     intensity=PLANE_INTENSITY,
 ) -> np.ndarray:
     """Pixel means of ``albedo / pi * I * cos / r^2`` on :func:`lit_plane` (film positions on a

@@ -158,11 +158,9 @@ def test_degenerate_case(name):
     ref = intersect_brute(c.vertices, c.faces, o, d, tm_pad)
     tr, pr = _check_hits(ref, R_PAD)
     t, prim, tr, pr = t[:n], prim[:n], tr[:n], pr[:n]
-    generic = np.all(c.directions != 0, axis=1)  # see test_watertight's xfail for d_i == 0
-    np.testing.assert_array_equal(prim[generic], pr[generic])
-    np.testing.assert_array_equal(pr >= 0, prim >= 0) if generic.all() else None
+    np.testing.assert_array_equal(prim, pr)
     blocked = np.asarray(occluded(acc, o, d, np.minimum(tm_pad, F32(3e38))))[:n]
-    np.testing.assert_array_equal(blocked[generic], (pr >= 0)[generic])
+    np.testing.assert_array_equal(blocked, pr >= 0)
     for i, e in enumerate(c.expect_hit or []):
         if e is not None:
             assert (pr[i] >= 0) == e, (name, i, c.origins[i], c.directions[i], tr[i])

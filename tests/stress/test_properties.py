@@ -122,16 +122,20 @@ def test_box_of_a_hit_triangle_is_hit(seed, log_scale, log_offset, zero_axis, fl
     bounding box (flat along ``flat_axis``) is hit, with entry <= t up to a few ulps (measured: a
     flat box's entry can exceed the triangle's t by 1-2 ulps; traversal only culls with the entry
     against the best t, so this can at most change which of two tied faces is reported); and the
-    slab test agrees with float64 on decisive rays. Rays with an exactly-zero direction component starting on a box plane
-    are excluded (known bug, see test_watertight.py's xfail)."""
+    slab test agrees with float64 on decisive rays. Rays with an exactly-zero direction component are
+    included (half of each batch when ``zero_axis >= 0``), also those starting exactly on a box plane
+    (``0 * inf``: the slab is then everything, as in the float64 oracle)."""
     tri, o, d = _batch(seed, log_scale, log_offset, zero_axis)
     if flat_axis >= 0:
         tri[:, :, flat_axis] = tri[:, :1, flat_axis]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
+    if zero_axis >= 0:  # adversarial: the first eighths (d = 0 on that axis) start on box planes
+        q = N // 8
+        o[:q, zero_axis] = lo[:q, zero_axis]
+        o[q : 2 * q, zero_axis] = hi[q : 2 * q, zero_axis]
     hit, t, _, _ = (np.asarray(x) for x in _tri(o, d, tri[:, 0], tri[:, 1], tri[:, 2]))
     bh, tn = (np.asarray(x) for x in _box(o, d, lo, hi))
-    on_plane = np.any((d == 0) & ((o == lo) | (o == hi)), axis=1)
-    ok = hit & ~on_plane
+    ok = hit
     assert np.all(bh[ok])
     assert np.all(tn[ok] <= t[ok] * np.float32(1 + 8 * np.finfo(np.float32).eps))
     h64, tn64 = ray_box_f64(o, d, lo, hi)
@@ -142,8 +146,6 @@ def test_box_of_a_hit_triangle_is_hit(seed, log_scale, log_offset, zero_axis, fl
         tf = np.where(d == 0, np.inf, np.maximum(t0, t1)).min(axis=1)
         gap = np.abs(tf - tn64) / np.maximum(np.abs(tf) + np.abs(tn64), 1e-300)
     gap = np.where(np.isnan(gap), 0.0, gap)
-    decisive = (gap > 1e-4) & ~on_plane & np.all(np.isfinite(o), 1)
-    decisive &= ~np.any((d == 0) & (np.abs(o - lo) < 1e-4 * np.abs(hi - lo) + 1e-30), axis=1)
-    decisive &= ~np.any((d == 0) & (np.abs(o - hi) < 1e-4 * np.abs(hi - lo) + 1e-30), axis=1)
+    decisive = (gap > 1e-4) & np.all(np.isfinite(o), 1)
     decisive &= np.all(hi > lo, axis=1) | (flat_axis >= 0)
     np.testing.assert_array_equal(bh[decisive], h64[decisive])

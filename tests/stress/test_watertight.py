@@ -104,10 +104,7 @@ def test_no_misses_through_edges_and_vertices(name):
     o, d = edge_and_vertex_rays(v, f, n_max=8_000 if big else 100_000)
     acc = jaxray.build_accel(v, f)
     hits = intersect(acc, o, d)
-    # Rays with a zero or tiny (< 1.1e-19) direction component hit the slab-test bug of
-    # test_zero_direction_component_on_box_plane (xfail); they are checked by the oracle only.
-    generic = np.all(np.abs(d) >= 1e-18, axis=1)
-    assert count_misses(np.asarray(hits.t)[generic], np.asarray(hits.prim)[generic]) == 0
+    assert count_misses(hits.t, hits.prim) == 0
     assert np.all(np.isfinite(np.asarray(hits.uv)))
     # The oracle tests every triangle: subsample on the big meshes to keep it fast.
     sub = np.random.default_rng(1).choice(
@@ -115,22 +112,11 @@ def test_no_misses_through_edges_and_vertices(name):
     )
     ref = intersect_brute(v, f, o[sub], d[sub])
     assert count_misses(ref.t, ref.prim) == 0
-    g = generic[sub]
-    np.testing.assert_allclose(np.asarray(hits.t)[sub][g], np.asarray(ref.t)[g], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(hits.t)[sub], np.asarray(ref.t), rtol=1e-5)
     blocked = occluded(acc, o, d, np.float32(1.0 + 1e-3))
-    assert int(np.sum(~np.asarray(blocked)[generic])) == 0
+    assert int(np.sum(~np.asarray(blocked))) == 0
 
 
-SLAB_BUG = (
-    "BUG jaxray/geometry/aabb.py slab_ray (line ~27): direction components with |d_i| < "
-    "sqrt(float32 tiny) ~ 1.1e-19 (including 0) are REPLACED by +-1.1e-19, which changes the ray: "
-    "a ray starting on (or within ~1e-19 t of) a box plane then leaves the slab at t ~ 0 and the "
-    "box is culled, so the BVH misses hits the brute-force oracle finds (cube corners along an "
-    "edge; icosphere vertices at y = 0 whose averaged normal has a 4.6e-21 y component)"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=SLAB_BUG)
 @pytest.mark.parametrize(
     "mesh,o,d",
     [
@@ -145,13 +131,19 @@ SLAB_BUG = (
     ids=["cube-edge", "cube-corner", "icosphere-vertex"],
 )
 def test_zero_direction_component_on_box_plane(mesh, o, d):
-    """Rays whose target (t = 1) is a vertex of the closed mesh: the oracle hits, the BVH must."""
+    """Rays with exactly zero direction components that run IN a plane of the BVH's boxes (along
+    a cube edge, across a cube corner; an icosphere vertex whose normal has a 4.6e-21 component)
+    and whose target (t ~ 1, up to the float32 rounding of ``o`` and ``d``) is a vertex of the
+    closed mesh: the oracle hits, so the BVH must, at the same distance. (Before the exact
+    zero-direction slab test these boxes were culled.)"""
     v, f = MESHES[mesh]()
     o, d = np.float32([o]), np.float32([d])
     ref = intersect_brute(v, f, o, d)
-    np.testing.assert_allclose(np.asarray(ref.t), 1.0, rtol=1e-5)
-    hits = intersect(jaxray.build_accel(v, f), o, d)
-    np.testing.assert_allclose(np.asarray(hits.t), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(ref.t), 1.0, rtol=1e-4)
+    acc = jaxray.build_accel(v, f)
+    hits = intersect(acc, o, d)
+    np.testing.assert_array_equal(np.asarray(hits.t), np.asarray(ref.t))
+    assert bool(np.asarray(occluded(acc, o, d, np.float32(1.0 + 1e-3)))[0])
 
 
 @pytest.mark.parametrize("name", ["cube", "icosphere"])
