@@ -18,8 +18,10 @@ from .brute import intersect_brute as intersect_brute
 from .brute import occluded_brute as occluded_brute
 from .bvh import BVH as BVH
 from .bvh import build_bvh as build_bvh
+from .hbvh import HBVH as HBVH
+from .hbvh import build_hbvh as build_hbvh
 
-_BUILDERS = {"bvh": build_bvh, "brute": build_brute}
+_BUILDERS = {"bvh": build_bvh, "brute": build_brute, "hbvh": build_hbvh}
 #: Names ``build_accel(kind=...)`` and the scene formats' ``accel:`` accept.
 ACCEL_KINDS = tuple(sorted(_BUILDERS))
 
@@ -27,6 +29,8 @@ ACCEL_KINDS = tuple(sorted(_BUILDERS))
 def build_accel(vertices, faces, kind: str = "bvh", **options) -> AbstractAccel:
     """Build an acceleration structure on the host. ``kind="bvh"`` options: ``leaf_size`` (4),
     ``bins`` (16), ``lanes`` (persistent-lane pool size, 2048), ``steps`` (steps per loop iteration, 1).
+    ``kind="hbvh"``: the BVH's options plus ``sphere`` ("tight"/"box"), ``cost_model``
+    ("volumes"/"lanes"), ``box_cost``, ``sphere_cost``, ``tri_cost`` (see ``accel/hbvh.py``).
     ``kind="brute"``: every ray against every triangle, ``block`` rays at a time (1024); fastest
     for a few dozen triangles.
     """
