@@ -55,7 +55,8 @@ def valid_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _half_area(lo, hi):
-    e = np.maximum(hi - lo, 0.0)
+    # float64: float32 extents above ~1.8e19 (and differences above 3.4e38) would overflow
+    e = np.maximum(np.asarray(hi, np.float64) - lo, 0.0)
     e = np.where(np.isfinite(e), e, 0.0)
     return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
 
@@ -69,8 +70,8 @@ def _capacity(n: int, minimum: int) -> int:
 
 
 def _half_area_t(lo, hi):
-    """``_half_area`` for boxes stored component-first, ``(3, ...)``."""
-    e = np.maximum(hi - lo, 0)
+    """``_half_area`` for boxes stored component-first, ``(3, ...)`` (also in float64)."""
+    e = np.maximum(np.asarray(hi, np.float64) - lo, 0)
     e = np.where(np.isfinite(e), e, 0)
     return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 

@@ -149,8 +149,6 @@ def _check_hits(h, n):
 def test_degenerate_case(name):
     c = RAY_CASES[name]
     n = len(c.origins)
-    if np.abs(c.vertices).max() > 1e19:  # see test_bvh_build_does_not_overflow_at_1e30
-        warnings.filterwarnings("ignore", category=RuntimeWarning)
     acc = jaxray.build_accel(c.vertices, c.faces)
     o, d, tm_pad, _ = _padded(c)
     h = intersect(acc, o, d, tm_pad)
@@ -205,18 +203,17 @@ def test_degenerate_case_matches_float64_oracle(name):
     np.testing.assert_allclose(np.asarray(r32.t)[:n][hit], t64[hit], rtol=1e-5)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=RuntimeWarning,
-    reason=(
-        "BUG jaxray/accel/bvh.py _half_area (line ~59): box extents are multiplied in float32 (tlo/thi "
-        "are no longer cast to float64), so extents > ~1.8e19 overflow (RuntimeWarning, an error "
-        "under the project's filterwarnings; otherwise inf SAH costs); vertices of 1e30 are valid "
-        "float32 scene input"
-    ),
-)
-def test_bvh_build_does_not_overflow_at_1e30():
-    v, f = _quad(s=1e30)
+@pytest.mark.parametrize("s", [1e19, 1e30, 3e38])
+def test_bvh_build_does_not_overflow(s):
+    """SAH box areas are products of float32 extents: computed in float64 they stay finite for
+    any float32 scene (extents up to 6.8e38), so the build warns nothing (float32 products overflow
+    above ~1.8e19: RuntimeWarning, inf costs) and its SAH cost is finite."""
+    v, f = _quad(s=s)
+    v = np.concatenate([v, v * F32(0.5) + F32([0, 0, s / 4])])
+    f = np.concatenate([f, f + 4, f[:, ::-1] + 4])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        jaxray.build_accel(v, f)
+        acc = jaxray.build_accel(v, f, leaf_size=1)
+    assert np.isfinite(acc.stats["sah_cost"]) and acc.stats["sah_cost"] > 0
+    assert acc.stats["n_triangles"] == len(f) and acc.stats["n_leaves"] == len(f)
+    # (the triangle test itself is float32-limited to |x| <~ 1e12: see the huge_* cases)
