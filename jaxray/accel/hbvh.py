@@ -37,7 +37,8 @@ Build (host):
    equals the BVH's own ``sah_cost``: 0.5 per box test = 1 per inner-node visit).
 
 With ``cost_model="lanes"`` every mode costs ``box_cost + sphere_cost`` (a SIMD lane evaluates
-both volumes whatever the mode, see below), so each node takes its tightest volume.
+both volumes whatever the mode, see below), so each node takes its tightest volume (ties go to "both": the box-sphere intersection is never
+looser than either, though the area estimate cannot tell).
 
 Default costs: ``box_cost = 0.5``, ``tri_cost = 1`` (the BVH's SAH constants) and ``sphere_cost =
 0.5``: the single-ray sphere test below (15 multiplies/adds, one square root, on 4 floats) and the
@@ -83,6 +84,7 @@ from .bvh import BuildStats, _half_area, _int_for, build_bvh_arrays
 MODES = ("box", "sphere", "both")
 _SPHERES = ("box", "tight")
 _COST_MODELS = ("volumes", "lanes")
+_TIE_ORDER = np.array([2, 0, 1])
 _BIGI = np.iinfo(np.int64).max
 
 
@@ -185,7 +187,8 @@ def _choose_modes(levels, refs, empty, leaf_count, P, C, tri_cost, allowed):
     for rows in levels:
         pp = parent_p[rows]
         cost = pp[:, None, None] * Cm[None, None, :] + f[rows]  # (k, 2, 3)
-        m = np.argmin(cost, axis=2)
+        # ties go to "both" (box and sphere: tighter than either, at equal modelled cost)
+        m = _TIE_ORDER[np.argmin(cost[..., _TIE_ORDER], axis=2)]
         modes[rows] = m
         if len(rows) == 1 and rows[0] == 0:
             total = float(np.take_along_axis(cost, m[..., None], 2).sum())
@@ -211,7 +214,9 @@ def build_hbvh_arrays(
     """Host build of the HBVH arrays (numpy) and statistics; see the module docstring."""
     t_start = time.perf_counter()
     if sphere not in _SPHERES:
-        raise ValueError(f"build_accel(kind='hbvh'): sphere must be one of {_SPHERES}, got {sphere!r}")
+        raise ValueError(
+            f"build_accel(kind='hbvh'): sphere must be one of {_SPHERES}, got {sphere!r}"
+        )
     for name, v in (("box_cost", box_cost), ("sphere_cost", sphere_cost), ("tri_cost", tri_cost)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"build_accel(kind='hbvh'): {name} must be > 0, got {v!r}")
@@ -365,8 +370,6 @@ def intersect_sphere_soa(o, d, inv_dd, c, r, tmax, scale, margin):
     tn = jnp.maximum(t0, 0)
     hit = (r >= 0) & (h2 >= 0) & (t1 >= 0) & (tn <= tmax * scale)
     return hit, tn, t1
-
-
 
 
 class _Lanes(NamedTuple):
@@ -538,20 +541,31 @@ def traverse(acc, origins, directions, tmax=None, active=None, *, any_hit=False)
             prim=put(ln.prim, jnp.full((K,), BIG, idt)),
             row=ln.row,
         )
-        return st._replace(lanes=ln, head=st.head + n_take, out_t=out_t, out_prim=out_prim,
-                           out_uv=out_uv)
+        return st._replace(
+            lanes=ln, head=st.head + n_take, out_t=out_t, out_prim=out_prim, out_uv=out_uv
+        )
 
     def child_test(rec, ln, c):
         """Hit flag and entry distance of child ``c`` (0/1) of the lanes' nodes, by its mode."""
         b = 6 * c
         hit_b, tn_b = intersect_aabb_soa(
-            ln.o, ln.inv_d, [rec[:, b + i] for i in range(3)], [rec[:, b + 3 + i] for i in range(3)],
-            ln.tbest, scale,
+            ln.o,
+            ln.inv_d,
+            [rec[:, b + i] for i in range(3)],
+            [rec[:, b + 3 + i] for i in range(3)],
+            ln.tbest,
+            scale,
         )
         s0 = 16 + 4 * c
         hit_s, tn_s, tf_s = intersect_sphere_soa(
-            ln.o, ln.d, ln.inv_dd, [rec[:, s0 + i] for i in range(3)], rec[:, s0 + 3], ln.tbest,
-            scale, margin,
+            ln.o,
+            ln.d,
+            ln.inv_dd,
+            [rec[:, s0 + i] for i in range(3)],
+            rec[:, s0 + 3],
+            ln.tbest,
+            scale,
+            margin,
         )
         mode = lax.bitcast_convert_type(rec[:, 14 + c], idt)
         hit_both = hit_b & hit_s & (tn_b <= tf_s * scale)
@@ -670,8 +684,15 @@ def build_hbvh(
     ``cost_model`` (``"volumes"``: each mode costs its tests, the thesis's model; ``"lanes"``: every
     mode costs both tests, as in the vectorised traversal, so the tightest volume wins)."""
     arrs = build_hbvh_arrays(
-        vertices, faces, leaf_size=leaf_size, bins=bins, sphere=sphere, box_cost=box_cost,
-        sphere_cost=sphere_cost, tri_cost=tri_cost, cost_model=cost_model,
+        vertices,
+        faces,
+        leaf_size=leaf_size,
+        bins=bins,
+        sphere=sphere,
+        box_cost=box_cost,
+        sphere_cost=sphere_cost,
+        tri_cost=tri_cost,
+        cost_model=cost_model,
     )
     stats = dict(arrs["stats"])
     stats["nbytes"] = int(arrs["nodes"].nbytes + arrs["tris"].nbytes)
