@@ -43,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--checkpoint-every", type=float, default=10.0, metavar="SECONDS",
                    help="save DIR/checkpoint.npz this often; a killed render resumes from it")
     r.add_argument("--no-progress", action="store_true")
+    e = sub.add_parser("experiment", help="run an experiment config (methods x sweep) into DIR")
+    e.add_argument("config", type=Path, help="experiment file, e.g. configs/experiments/smoke.yaml")
+    e.add_argument("--out", required=True, type=Path, help="output directory (runs resume here)")
+    e.add_argument("--dry-run", action="store_true", help="list the runs and whether they are done")
+    e.add_argument("--no-progress", action="store_true")
     return p
 
 
@@ -126,11 +131,26 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_experiment(args) -> int:
+    from .config import load_experiment
+    from .experiment import run_experiment, summary
+
+    res = run_experiment(load_experiment(args.config), args.out, progress=not args.no_progress,
+                         dry_run=args.dry_run)
+    if not args.dry_run:
+        print(summary(res))
+        print(f"{len(res.rendered)} rendered, {len(res.skipped_runs)} already done, "
+              f"{len(res.failed)} failed; table {args.out / 'runs.csv'}")
+    return 1 if res.failed else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "render":
             return cmd_render(args)
+        if args.command == "experiment":
+            return cmd_experiment(args)
     except JaxrayError as e:
         print(f"jaxray: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,0 +1,277 @@
+"""The experiment runner (``jaxray experiment``): configs and their errors, run keys, a real sweep
+killed with SIGKILL and resumed, skipping of finished runs, the run table and figures."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxray import metrics
+from jaxray.cli import main
+from jaxray.config import load_experiment
+from jaxray.experiment import (
+    load_base_scene,
+    log_passes,
+    mitsuba_available,
+    plan,
+    read_progress,
+    read_table,
+    run_experiment,
+)
+from jaxray.io import read_image
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "configs" / "experiments" / "smoke.yaml"
+CONFIGS = sorted((ROOT / "configs" / "experiments").glob("*.yaml"))
+#: smoke.yaml: path tracer over {bvh, brute} x {4, 8} spp, plus Mitsuba over {4, 8} spp.
+N_JAXRAY_RUNS = 4
+N_RUNS = N_JAXRAY_RUNS + (2 if mitsuba_available() else 0)
+
+
+def _write(tmp_path, text: str, name: str = "exp.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+BASE = """\
+name: t
+scene: cornell-box
+film: {width: 8, height: 8}
+reference: {integrator: path, spp: 4}
+"""
+
+
+# ------------------------------------------------------------------------ configs and their errors
+@pytest.mark.parametrize(
+    "body, line, needles",
+    [
+        (BASE + "methods:\n  - {name: a}\nsweeep: {spp: [1]}\n", 7, ["sweeep", "did you mean 'sweep'"]),
+        (BASE + "methods: []\n", 5, ["methods", "non-empty list"]),
+        (BASE + "methods:\n  - {name: a, integrator: pathh}\n", 6, ["methods[0]", "pathh", "path"]),
+        (BASE + "methods:\n  - {name: a, accel: bhv}\n", 6, ["methods[0].accel", "bhv", "bvh"]),
+        (BASE + "methods:\n  - {name: a}\n  - {name: a}\n", 7, ["methods[1]", "used twice"]),
+        (BASE + "methods:\n  - name: a\n    params: {radius: 2.0}\n", 6,
+         ["methods[0]", "no parameter 'radius'"]),
+        (BASE + "methods:\n  - name: a\n    sweep:\n      colour: [1, 2]\n", 8,
+         ["methods[0].sweep.colour", "cannot sweep"]),
+        (BASE + "methods:\n  - name: a\n    sweep:\n      params.radius: [1, 2]\n", 6,
+         ["methods[0]", "radius"]),
+        (BASE + "methods:\n  - name: a\n    sweep:\n      spp: []\n", 8, ["sweep.spp", "non-empty"]),
+        (BASE + "methods:\n  - {name: a, spp: 0}\n", 6, ["methods[0].spp", ">= 1"]),
+        (BASE + "methods:\n  - {name: a}\nsweep:\n  params.photons: [1, 2]\n", 8,
+         ["sweep.params.photons", "no method"]),
+        (BASE.replace("reference: {integrator: path, spp: 4}", "reference: {image: nope.exr}")
+         + "methods:\n  - {name: a}\n", 4, ["reference.image", "nope.exr", "does not exist"]),
+        (BASE.replace("scene: cornell-box", "scene: missing.xml") + "methods:\n  - {name: a}\n", 2,
+         ["scene", "missing.xml", "does not exist"]),
+        (BASE + "methods:\n  - {name: a, renderer: mitsuba, accel: bvh}\n", 6,
+         ["methods[0].accel", "mitsuba"]),
+        (BASE + "methods:\n  - {name: a, integrator: '*', exclude: [nosuch]}\n", 6,
+         ["exclude", "nosuch"]),
+        (BASE + "methods:\n  - {name: a\n", 7, ["malformed YAML"]),
+    ],
+)  # fmt: skip
+def test_bad_config_exits_2_naming_file_line_and_field(tmp_path, capsys, body, line, needles):
+    cfg = _write(tmp_path, body)
+    out = tmp_path / "out"
+    assert main(["experiment", str(cfg), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"{cfg}:{line}" in err, err
+    for n in needles:
+        assert n in err, (n, err)
+    assert not out.exists()
+
+
+def test_missing_config_file_and_other_experiment_in_out(tmp_path, capsys):
+    assert main(["experiment", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o")]) == 2
+    assert "none.yaml" in capsys.readouterr().err
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "experiment.json").write_text(json.dumps({"name": "other"}))
+    cfg = _write(tmp_path, BASE + "methods:\n  - {name: a}\n")
+    assert main(["experiment", str(cfg), "--out", str(out), "--no-progress"]) == 2
+    assert "holds experiment 'other'" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["experiment.json"]
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_checked_in_configs_plan(path):
+    """Every checked-in experiment parses and every run it names is a valid combination."""
+    cfg = load_experiment(path)
+    if cfg.scene.startswith("/") and not Path(cfg.scene).is_file():
+        pytest.skip(f"scene {cfg.scene} not available")
+    runs, _ = plan(cfg, load_base_scene(cfg), "ref")
+    assert runs and len({r.key for r in runs}) == len(runs)
+
+
+def test_run_keys_follow_the_resolved_config(tmp_path):
+    text = BASE + "methods:\n  - {name: a, max_depth: 3}\nsweep:\n  spp: [2, 4]\n  seed: [0, 1]\n"
+    cfg = load_experiment(_write(tmp_path, text))
+    scene = load_base_scene(cfg)
+    runs, _ = plan(cfg, scene, "ref")
+    assert [r.sweep for r in runs] == [
+        {"spp": 2, "seed": 0}, {"spp": 2, "seed": 1}, {"spp": 4, "seed": 0}, {"spp": 4, "seed": 1}
+    ]  # fmt: skip
+    assert len({r.key for r in runs}) == 4
+    assert all(r.config["max_depth"] == 3 and r.config["width"] == 8 for r in runs)
+    # Same config -> same keys; a changed field or reference -> other keys.
+    assert [r.key for r in plan(cfg, scene, "ref")[0]] == [r.key for r in runs]
+    assert not {r.key for r in plan(cfg, scene, "other-ref")[0]} & {r.key for r in runs}
+    cfg4 = load_experiment(_write(tmp_path, text.replace("max_depth: 3", "max_depth: 4"), "b.yaml"))
+    assert not {r.key for r in plan(cfg4, load_base_scene(cfg4), "ref")[0]} & {r.key for r in runs}
+
+
+def test_every_registered_integrator_expands(tmp_path):
+    from jaxray.integrators.registry import INTEGRATORS
+
+    cfg = load_experiment(_write(tmp_path, BASE + "methods:\n  - {name: all, integrator: '*'}\n"))
+    runs, skipped = plan(cfg, load_base_scene(cfg), "ref")
+    names = {r.config["integrator"] for r in runs} | {s["integrator"] for s in skipped}
+    assert names == set(INTEGRATORS)
+
+
+def test_mitsuba_method_is_skipped_when_not_importable(tmp_path, monkeypatch):
+    import jaxray.experiment as ex
+
+    monkeypatch.setattr(ex, "mitsuba_available", lambda: False)
+    text = BASE + "methods:\n  - {name: a}\n  - {name: mi, renderer: mitsuba}\n"
+    cfg = load_experiment(_write(tmp_path, text))
+    runs, skipped = ex.plan(cfg, load_base_scene(cfg), "ref")
+    assert [r.method for r in runs] == ["a"]
+    assert skipped == [{"method": "mi", "reason": "mitsuba is not importable"}]
+
+
+def test_log_passes_are_log_spaced_and_end_at_the_last_pass():
+    assert log_passes(1, 8) == [0]
+    k = log_passes(1000, 10)
+    assert k[0] == 0 and k[-1] == 999 and len(k) == 10
+    # pass counts (k + 1) are the log-spaced points 1 ... 1000, rounded
+    assert np.all(np.abs(np.asarray(k) + 1 - np.geomspace(1, 1000, 10)) <= 0.5)
+    assert log_passes(3, 24) == [0, 1, 2]
+
+
+# --------------------------------------------------------------------- a real sweep, killed, resumed
+def _files_are_whole(out: Path) -> None:
+    """Every visible file under ``out`` parses (no truncated JSON/CSV/EXR/PNG/NPZ)."""
+    for p in out.rglob("*"):
+        if not p.is_file() or p.name.startswith("."):
+            continue
+        if p.suffix == ".json":
+            json.loads(p.read_text())
+        elif p.suffix == ".csv":
+            with open(p, newline="") as f:
+                rows = list(csv.reader(f))
+            assert rows and all(len(r) == len(rows[0]) for r in rows), p
+        elif p.suffix in (".exr", ".png"):
+            assert np.isfinite(read_image(p)).all(), p
+        elif p.suffix == ".npz":
+            with np.load(p) as z:
+                assert all(z[k].size for k in z.files)
+
+
+@pytest.fixture(scope="module")
+def killed_and_resumed(tmp_path_factory):
+    """Start the smoke sweep in a subprocess, SIGKILL it while its second run renders, check the
+    wreck, then resume it in this process and run it once more."""
+    out = tmp_path_factory.mktemp("smoke") / "out"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxray.cli", "experiment", str(SMOKE), "--out", str(out),
+         "--no-progress"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    deadline = time.time() + 600
+    try:
+        while time.time() < deadline:
+            runs = list((out / "runs").glob("*")) if (out / "runs").is_dir() else []
+            done = [r for r in runs if (r / "result.json").is_file()]
+            started = [r for r in runs if (r / "config.json").is_file()]
+            if done and len(started) > len(done):
+                break
+            assert proc.poll() is None, proc.stderr.read().decode()
+            time.sleep(0.05)
+        else:
+            pytest.fail("the sweep made no progress")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        proc.stderr.close()
+    wreck = {
+        "done": sorted(r.name for r in (out / "runs").iterdir() if (r / "result.json").is_file()),
+        "all": sorted(r.name for r in (out / "runs").iterdir()),
+    }
+    _files_are_whole(out)
+    cfg = load_experiment(SMOKE)
+    resumed = run_experiment(cfg, out, log=lambda s: None)
+    again = run_experiment(cfg, out, log=lambda s: None)
+    return cfg, out, wreck, resumed, again
+
+
+def test_killed_sweep_resumes_only_the_missing_runs(killed_and_resumed):
+    _, out, wreck, resumed, again = killed_and_resumed
+    assert wreck["done"] and len(wreck["all"]) > len(wreck["done"])  # killed mid-run
+    assert sorted(resumed.skipped_runs) == wreck["done"]
+    assert len(resumed.rendered) == N_RUNS - len(wreck["done"]) and not resumed.failed
+    assert set(resumed.rendered).isdisjoint(wreck["done"])
+    # A second invocation renders nothing and leaves the table as it was.
+    assert again.rendered == [] and len(again.skipped_runs) == N_RUNS
+    assert [r["key"] for r in again.rows] == [r["key"] for r in resumed.rows]
+    _files_are_whole(out)
+    assert not [p for p in out.rglob(".*") if p.is_file()]  # no temporary files left
+
+
+def test_run_table_and_outputs(killed_and_resumed):
+    _, out, _, _, _ = killed_and_resumed
+    rows = read_table(out)
+    with open(out / "runs.csv", newline="") as f:
+        csv_rows = list(csv.DictReader(f))
+    assert len(rows) == len(csv_rows) == N_RUNS
+    assert [r["key"] for r in csv_rows] == [r["key"] for r in rows]
+    ref_dir = next((out / "reference").iterdir())
+    reference = read_image(ref_dir / "image.exr")
+    assert reference.shape == (16, 16, 3) and reference.mean() > 0
+    for row in rows:
+        run = out / "runs" / row["key"]
+        assert json.loads((run / "config.json").read_text())["config"]["spp"] == row["spp"]
+        img = read_image(run / "image.exr")
+        assert img.shape == (16, 16, 3) and np.isfinite(img).all()
+        # The table's metrics are the written image's, and efficiency is 1 / (MSE * time).
+        assert row["mse"] == pytest.approx(metrics.mse(img, reference), rel=1e-5)
+        assert row["psnr"] == pytest.approx(metrics.psnr(img, reference), rel=1e-5)
+        assert row["efficiency"] == pytest.approx(1.0 / (row["mse"] * row["time_s"]))
+        prog = read_progress(run)
+        assert prog[-1]["spp"] == row["spp"] and prog[-1]["mse"] == pytest.approx(row["mse"])
+        assert [p["spp"] for p in prog] == sorted({p["spp"] for p in prog})
+        assert all(np.diff([p["time_s"] for p in prog]) > 0)
+        assert row["time_s"] > 0 and row["overhead_s"] >= 0
+    # More samples -> lower error (8 vs 4 spp, same method and structure, nested sample sets).
+    by = {(r["method"], r.get("accel"), r["spp"]): r for r in rows}
+    for (method, accel, spp), r in by.items():
+        if spp == 4:
+            assert by[(method, accel, 8)]["mse"] < r["mse"]
+    # The structure does not change the image: same seed, same samples.
+    for spp in (4, 8):
+        a, b = (read_image(out / "runs" / by[("path", k, spp)]["key"] / "image.exr")
+                for k in ("bvh", "brute"))  # fmt: skip
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    with open(out / "progress.csv", newline="") as f:
+        assert {r["key"] for r in csv.DictReader(f)} == {r["key"] for r in rows}
+    for fig in ("error_vs_time.png", "equal_time.png"):
+        assert (out / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_dry_run_lists_runs_as_done(killed_and_resumed, capsys):
+    _, out, _, _, _ = killed_and_resumed
+    assert main(["experiment", str(SMOKE), "--out", str(out), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == N_RUNS and all(" done " in line for line in lines)
