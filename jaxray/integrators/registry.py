@@ -23,6 +23,7 @@ from .._errors import SceneError
 
 INTEGRATORS: dict[str, str] = {
     "path": "path:PathIntegrator",
+    "cone": "cone:ConeIntegrator",
 }
 
 

@@ -1,0 +1,331 @@
+"""The Gaussian cone estimator: radiance at camera hit points from bounded photon neighbour lists.
+
+The estimate at a camera hit point ``x`` seen along ``wo`` is ::
+
+    L(x, wo) = sum_maps sum_{j in N(x)} f(x, wo, wi_j) Phi_j K(|x - x_j|; r_map(x), s) N_Omega(x, j)
+
+where ``N(x)`` are the (at most ``k``) photons of the map within the gather radius ``R`` and
+``N_Omega`` is the back-face term: a photon counts only if it arrived on the side of the surface
+that ``x`` is seen from (``dot(n_x, wi_j) > 0``, ``n_x`` the normal turned towards ``wo``) and lies
+on a surface of about the same orientation (``|dot(n_x, n_j)| >= cos_min``), which stops light
+leaking through thin walls and around corners.
+
+The neighbour search runs once, outside autodiff: a :class:`MapGather` holds, per camera sample,
+the squared distances of its neighbours and their constant weights ``throughput * f * Phi *
+N_Omega``. Everything that depends on the radius model or the kernel's shape is the weighted sum
+:func:`kernel_sum`, whose derivative is written out (``jax.custom_jvp``), so forward-mode
+Jacobians (Levenberg-Marquardt) and reverse-mode gradients (BFGS) both cost O(Q k) time and memory,
+never the M x Q of a dense photon-pixel evaluation.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jax.custom_derivatives import SymbolicZero
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+from ..geometry.frame import coordinate_system, to_local
+from ..integrators.path import _bsdf, _camera_rays, _dispatch
+from ..materials.base import safe_div
+from ..photons.grid import build_grid, gather
+from ..photons.maps import table_size
+from ..photons.record import Photons
+from ..photons.visible import VisiblePoints, walk
+from ..scene.arrays import SceneArrays
+from .kernels import R_MAX, R_MIN, get_kernel
+
+
+def _weights(kernel, d2, r, shape):
+    """Per-neighbour weights K and their derivatives in r, s and d2 (all (Q, k))."""
+    K = get_kernel(kernel)
+    rc = jnp.clip(r, R_MIN, R_MAX)[:, None]
+    r2 = rc * rc
+    u = d2 / r2
+    inside = u < 1.0
+    us = jnp.where(inside, u, 0.0)
+    m = K.mass(shape)
+    norm = 1.0 / (jnp.pi * r2 * m)
+    p = K.profile(us, shape)
+    q = K.u_dprofile_du(us, shape)
+    w = jnp.where(inside, p * norm, 0.0)
+    in_range = ((r >= R_MIN) & (r <= R_MAX))[:, None]
+    dw_dr = jnp.where(inside & in_range, -2.0 / rc * (q + p) * norm, 0.0)
+    dw_ds = jnp.where(inside, (K.dprofile_ds(us, shape) - p * K.dmass_ds(shape) / m) * norm, 0.0)
+    return w, dw_dr, dw_ds
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def kernel_sum(
+    kernel: str,
+    dist2: Float[Array, "Q k"],
+    radius: Float[Array, " Q"],
+    shape: Float[Array, ""],
+    contrib: Float[Array, "Q k C"],
+) -> Float[Array, "Q C"]:
+    """``sum_j K(d_qj; r_q, s) c_qj``: the kernel-weighted sum of each query's neighbour weights.
+
+    ``dist2`` (``inf`` in empty slots) is a constant of the neighbour search; ``radius``,
+    ``shape`` and ``contrib`` are differentiable, with the exact derivative of the kernel."""
+    w, _, _ = _weights(kernel, dist2, radius, shape)
+    return jnp.einsum("qk,qkc->qc", w, contrib)
+
+
+def _kernel_sum_jvp(kernel, primals, tangents):
+    dist2, radius, shape, contrib = primals
+    t_d2, t_r, t_s, t_c = tangents
+    if not isinstance(t_d2, SymbolicZero):
+        raise NotImplementedError(
+            "kernel_sum: distances are constants of the neighbour search; differentiate the "
+            "radius, the kernel shape or the neighbour weights instead"
+        )
+    w, dw_dr, dw_ds = _weights(kernel, dist2, radius, shape)
+    out = jnp.einsum("qk,qkc->qc", w, contrib)
+    dw = jnp.zeros_like(w)
+    if not isinstance(t_r, SymbolicZero):
+        dw = dw + dw_dr * t_r[:, None]
+    if not isinstance(t_s, SymbolicZero):
+        dw = dw + dw_ds * t_s
+    t_out = jnp.einsum("qk,qkc->qc", dw, contrib)
+    if not isinstance(t_c, SymbolicZero):
+        t_out = t_out + jnp.einsum("qk,qkc->qc", w, t_c)
+    return out, t_out
+
+
+kernel_sum.defjvp(_kernel_sum_jvp, symbolic_zeros=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Neighbour lists at camera hit points (outside autodiff). The hit points are
+# ``jaxray.photons.visible.walk``'s: the first non-delta surface of each camera sample.
+
+
+class MapGather(eqx.Module):
+    """One photon map's neighbour lists at a view's camera samples (constants during a fit)."""
+
+    dist2: Float[Array, "Q k"]
+    #: throughput * f(wo, wi_j) * Phi_j * N_Omega: everything but the kernel (zero in empty slots).
+    contrib: Float[Array, "Q k 3"]
+    #: Photons of the map within the gather radius (counted exactly, also beyond ``k``).
+    count: Int[Array, " Q"]
+    #: More than ``k`` photons within the gather radius: the list holds the ``k`` nearest.
+    overflow: Bool[Array, " Q"]
+    #: The gather radius R; kernel radii are clipped to it.
+    gather_radius: Float[Array, ""]
+
+    def density(self) -> Float[Array, " Q"]:
+        """Pilot photon density (photons per unit area) within the gather radius."""
+        return self.count / (jnp.pi * self.gather_radius**2)
+
+
+def facing_normal(normal, wo):
+    """The normal turned towards ``wo``."""
+    return jnp.where((jnp.sum(normal * wo, axis=-1) < 0)[..., None], -normal, normal)
+
+
+def gather_map(
+    scene: SceneArrays,
+    vp: VisiblePoints,
+    photons: Photons,
+    member: Bool[Array, " M"],
+    *,
+    gather_radius: Float[Array, ""] | float,
+    k: int,
+    cos_min: float = 0.8,
+) -> MapGather:
+    """Neighbour lists of the photons with ``member`` (e.g. ``photons.caustic``) around each
+    visible point, with the back-face term applied during the search (rejected photons neither
+    take a slot nor count)."""
+    m = photons.position.shape[0]
+    valid = photons.valid & member
+    R = jnp.asarray(gather_radius, photons.position.dtype)
+    grid = build_grid(photons.position, valid, R, table_size=table_size(m))
+    n_f = facing_normal(vp.normal, vp.wo)
+
+    def accept(nq, idx):
+        j = jnp.minimum(idx, m - 1)
+        wi = photons.wi[j]
+        nj = photons.normal[j]
+        return (wi @ nq > 0) & (jnp.abs(nj @ nq) >= cos_min) & valid[j]
+
+    nb = gather(grid, vp.position, R, k=k, accept=accept, query_data=n_f)
+    nb = jax.tree_util.tree_map(lax.stop_gradient, nb)
+    found = (nb.idx < m) & vp.found[:, None]
+    j = jnp.minimum(nb.idx, m - 1)
+
+    def bsdf_weights(ng, wo, mat, wi):
+        s, t = coordinate_system(ng)
+        kind, tables = _bsdf(scene, mat)
+        wo_l = to_local(wo, s, t, ng)
+        wi_l = jax.vmap(lambda w: to_local(w, s, t, ng))(wi)
+        f_cos = jax.vmap(lambda w: _dispatch(kind, tables, "eval", wo_l, w))(wi_l)
+        return safe_div(f_cos, jnp.abs(wi_l[:, 2:3]))
+
+    f = jax.vmap(bsdf_weights)(vp.normal, vp.wo, vp.material, photons.wi[j])
+    contrib = jnp.where(found[..., None], vp.beta[:, None, :] * f * photons.power[j], 0.0)
+    return MapGather(
+        dist2=jnp.where(found, nb.dist2, jnp.inf),
+        contrib=lax.stop_gradient(contrib),
+        count=jnp.where(vp.found, nb.count, 0),
+        overflow=vp.found & nb.overflow,
+        gather_radius=R,
+    )
+
+
+class ConeProblem(eqx.Module):
+    """Everything a view's image needs besides the radius model and kernel: constants of a fit."""
+
+    maps: tuple[MapGather, ...]
+    #: Radiance that is not a photon estimate: emitters seen through specular chains, and
+    #: direct light by shadow rays when the maps hold no direct photons.
+    base: Float[Array, "Q 3"]
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+    spp: int = eqx.field(static=True)
+
+
+#: How the photons are split into maps: one map of all of them, or Jensen's caustic map (L S+ D
+#: paths) and global map (the rest), each with its own radius.
+MAP_LAYOUTS = ("single", "caustic_global")
+
+
+def map_members(photons: Photons, layout: str, direct: bool) -> tuple[Bool[Array, " M"], ...]:
+    """The photons of each map; with ``direct`` (direct light by shadow rays) no map holds the
+    photons that came straight from a light."""
+    keep = photons.valid & (photons.bounces > 0 if direct else True)
+    if layout == "single":
+        return (keep,)
+    if layout == "caustic_global":
+        return (keep & photons.caustic, keep & ~photons.caustic)
+    from .._errors import ConfigError
+
+    raise ConfigError(f"maps is {layout!r}; expected one of {MAP_LAYOUTS}")
+
+
+def view_problem(
+    scene: SceneArrays,
+    photons: Photons,
+    *,
+    key: PRNGKeyArray,
+    spp: int,
+    max_depth: int,
+    gather_radius: tuple,
+    k: int,
+    layout: str = "single",
+    direct: bool = False,
+    cos_min: float = 0.8,
+) -> ConeProblem:
+    """Trace the camera's ``spp`` samples per pixel to their visible points and gather each map's
+    neighbours there (``gather_radius``: one radius per map). Jittable; the result is a constant
+    of any fit."""
+    cam = scene.camera
+    n = cam.width * cam.height * spp
+    index = jnp.arange(n, dtype=jnp.int32)
+    o, d, tmax = _camera_rays(scene, key, index, spp)
+    vp = walk(scene, o, d, tmax, jnp.ones((n, 3), o.dtype), jnp.ones((n,), bool), key=key,
+              index=index, max_depth=max_depth, emission=True, direct=direct)
+    members = map_members(photons, layout, direct)
+    maps = tuple(
+        gather_map(scene, vp, photons, mem, gather_radius=R, k=k, cos_min=cos_min)
+        for mem, R in zip(members, gather_radius, strict=True)
+    )
+    return ConeProblem(maps=maps, base=lax.stop_gradient(vp.radiance), width=cam.width,
+                       height=cam.height, spp=spp)
+
+
+# --------------------------------------------------------------------------------------------
+# Radius models: parameters are array leaves (log radii, so any real value is a positive radius).
+
+
+class GlobalRadius(eqx.Module):
+    """One radius for every map and point."""
+
+    log_radius: Float[Array, ""]
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        r = jnp.exp(self.log_radius)
+        return tuple(jnp.broadcast_to(r, mp.count.shape) for mp in problem.maps)
+
+    def describe(self) -> dict:
+        return {"model": "global", "radius": float(jnp.exp(self.log_radius))}
+
+
+class PerMapRadius(eqx.Module):
+    """One radius per photon map (e.g. caustic and global)."""
+
+    log_radius: Float[Array, " n"]
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        return tuple(
+            jnp.broadcast_to(jnp.exp(self.log_radius[i]), mp.count.shape)
+            for i, mp in enumerate(problem.maps)
+        )
+
+    def describe(self) -> dict:
+        return {"model": "per_map", "radius": [float(x) for x in jnp.exp(self.log_radius)]}
+
+
+class AdaptiveRadius(eqx.Module):
+    """Abramson's adaptive bandwidth, per map: ``r(x) = r_m (rho(x) / g_m)^(-alpha)`` with
+    ``rho`` the pilot photon density at ``x`` (photons per unit area within the gather radius),
+    ``g_m`` its geometric mean over the view's points that see photons, and learnable ``log r_m``
+    and ``alpha`` (0: a fixed radius, 1/2: Abramson's square-root law, 1: radius ~ 1/density)."""
+
+    log_radius: Float[Array, " n"]
+    alpha: Float[Array, ""]
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        out = []
+        for i, mp in enumerate(problem.maps):
+            rho = mp.density()
+            has = rho > 0
+            log_rho = jnp.log(jnp.where(has, rho, 1.0))
+            n_has = jnp.maximum(jnp.sum(has), 1)
+            log_g = jnp.sum(jnp.where(has, log_rho, 0.0)) / n_has
+            log_r = self.log_radius[i] - self.alpha * jnp.where(has, log_rho - log_g, 0.0)
+            out.append(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))))
+        return tuple(out)
+
+    def describe(self) -> dict:
+        return {
+            "model": "adaptive",
+            "radius": [float(x) for x in jnp.exp(self.log_radius)],
+            "alpha": float(self.alpha),
+        }
+
+
+def radius_model(spec: dict, num_maps: int):
+    """A radius model from its ``describe()`` dict (e.g. a fit result's ``params``)."""
+    from .._errors import ConfigError
+
+    kind = spec.get("model")
+    radius = spec.get("radius")
+    try:
+        if kind == "global":
+            return GlobalRadius(jnp.log(jnp.asarray(float(radius))))
+        r = jnp.broadcast_to(jnp.asarray(radius, float), (num_maps,))
+        if kind == "per_map":
+            return PerMapRadius(jnp.log(r))
+        if kind == "adaptive":
+            return AdaptiveRadius(jnp.log(r), jnp.asarray(float(spec.get("alpha", 0.0))))
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"radius model {spec!r}: {e}") from None
+    raise ConfigError(f"radius model is {kind!r}; expected 'global', 'per_map' or 'adaptive'")
+
+
+def problem_image(
+    problem: ConeProblem, model, kernel: str, shape: Float[Array, ""] | float
+) -> Float[Array, "H W 3"]:
+    """The view's image for a radius model and kernel: mean over each pixel's samples."""
+    shape = jnp.asarray(shape, problem.base.dtype)
+    radiance = problem.base
+    for mp, r in zip(problem.maps, model.radii(problem), strict=True):
+        radiance = radiance + kernel_sum(kernel, mp.dist2, jnp.minimum(r, mp.gather_radius),
+                                         shape, mp.contrib)
+    img = radiance.reshape(problem.height, problem.width, problem.spp, 3)
+    return jnp.mean(img, axis=2)

@@ -1,0 +1,175 @@
+"""``integrator: cone``: photon mapping with the Gaussian cone estimator (``jaxray.cones``).
+
+Every pass traces a fresh photon set (``num_photons`` paths, ``max_depth`` surface hits each),
+follows each camera sample through specular chains to its first non-delta surface and estimates
+the radiance there from the photons' neighbour lists with a normalised kernel
+(:mod:`jaxray.cones.kernels`) and the back-face term; passes average independent photon sets.
+
+``direct: false`` (default) visualises the photon maps directly, direct light included (the
+estimator the radius fit is about); ``direct: true`` computes direct light by shadow rays and
+leaves only photons that scattered at least once in the maps (Jensen's split without the final
+gather). ``maps: caustic_global`` splits the photons into a caustic map (L S+ D) and a global map,
+each with its own radius.
+
+The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map`` or
+``adaptive`` with ``alpha``), or ``radius_file``, the ``fit.json`` that ``jaxray fit`` wrote (its
+kernel and shape are used too). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
+1.25 % (caustic) of the scene's bounding-sphere radius. Neighbours are gathered within
+``gather_radius`` (default twice the largest radius, the adaptive model's radii are clipped to it),
+at most ``k`` per point.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .._errors import SceneError
+from ..cones.estimate import (
+    MAP_LAYOUTS,
+    AdaptiveRadius,
+    GlobalRadius,
+    PerMapRadius,
+    problem_image,
+    view_problem,
+)
+from ..cones.kernels import KERNELS
+from ..photons.maps import scene_diagonal
+from ..photons.tracing import trace_photons
+from ..scene.arrays import SceneArrays
+
+#: Relative radii of the heuristic defaults (fractions of the bounding-sphere radius).
+HEURISTIC_GLOBAL = 0.05
+HEURISTIC_CAUSTIC = 0.0125
+RADIUS_MODELS = ("global", "per_map", "adaptive")
+
+
+def _floats(value, what: str) -> tuple[float, ...]:
+    vals = value if isinstance(value, (list, tuple)) else (value,)
+    try:
+        out = tuple(float(v) for v in vals)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} is {value!r}; expected a number or a list of numbers") from None
+    if not all(v >= 0 for v in out):
+        raise ValueError(f"{what} is {value!r}; expected radii >= 0")
+    return out
+
+
+class ConeIntegrator(eqx.Module):
+    max_depth: int = eqx.field(static=True)
+    rr_depth: int = eqx.field(static=True)
+    num_photons: int = eqx.field(static=True)
+    k: int = eqx.field(static=True)
+    kernel: str = eqx.field(static=True)
+    shape: float = eqx.field(static=True)
+    #: Radii (one, or one per map); 0 = the heuristic default.
+    radius: tuple = eqx.field(static=True)
+    radius_model: str = eqx.field(static=True)
+    alpha: float = eqx.field(static=True)
+    radius_file: str = eqx.field(static=True)
+    gather_radius: float = eqx.field(static=True)
+    maps: str = eqx.field(static=True)
+    direct: bool = eqx.field(static=True)
+    cos_min: float = eqx.field(static=True)
+
+    def __init__(
+        self,
+        max_depth: int = 6,
+        rr_depth: int = 3,
+        num_photons: int = 100_000,
+        k: int = 64,
+        kernel: str = "gaussian",
+        shape: float | None = None,
+        radius=0.0,
+        radius_model: str = "",
+        alpha: float = 0.0,
+        radius_file: str = "",
+        gather_radius: float = 0.0,
+        maps: str = "single",
+        direct: bool = False,
+        cos_min: float = 0.8,
+    ):
+        self.radius_file = str(radius_file)
+        if self.radius_file:
+            spec = self._read_fit(self.radius_file)
+            kernel = spec.get("kernel", kernel)
+            shape = spec.get("shape", shape)
+            radius_model = spec["model"]
+            radius = spec["radius"]
+            alpha = spec.get("alpha", 0.0)
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel is {kernel!r}; expected one of {sorted(KERNELS)}")
+        if maps not in MAP_LAYOUTS:
+            raise ValueError(f"maps is {maps!r}; expected one of {MAP_LAYOUTS}")
+        n_maps = 1 if maps == "single" else 2
+        self.radius = _floats(radius, "radius")
+        if len(self.radius) not in (1, n_maps):
+            raise ValueError(f"radius has {len(self.radius)} values; maps {maps!r} has {n_maps}")
+        model = radius_model or ("global" if n_maps == 1 else "per_map")
+        if model not in RADIUS_MODELS:
+            raise ValueError(f"radius_model is {model!r}; expected one of {RADIUS_MODELS}")
+        for name, v, lo in (("max_depth", max_depth, 1), ("num_photons", num_photons, 1),
+                            ("k", k, 1), ("rr_depth", rr_depth, 1)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"{name} is {v!r}; expected an integer >= {lo}")
+        self.max_depth, self.rr_depth, self.num_photons, self.k = max_depth, rr_depth, num_photons, k
+        self.kernel = kernel
+        self.shape = float(KERNELS[kernel].shape if shape is None else shape)
+        self.radius_model = model
+        self.alpha = float(alpha)
+        self.gather_radius = float(gather_radius)
+        self.maps = maps
+        self.direct = bool(direct)
+        self.cos_min = float(cos_min)
+
+    @staticmethod
+    def _read_fit(path: str) -> dict:
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise SceneError(f"{p}: radius_file does not exist") from None
+        except (OSError, ValueError) as e:
+            raise SceneError(f"{p}: radius_file is not a readable JSON fit result ({e})") from None
+        params = data.get("params") if isinstance(data, dict) else None
+        if not isinstance(params, dict) or "model" not in params or "radius" not in params:
+            raise SceneError(
+                f"{p}: radius_file has no params.model / params.radius; expected the fit.json "
+                "written by `jaxray fit`"
+            )
+        return params
+
+    def _n_maps(self) -> int:
+        return 1 if self.maps == "single" else 2
+
+    def radii(self, scene: SceneArrays) -> jax.Array:
+        """Base radius per map (traced): the configured ones, heuristic defaults where 0."""
+        bsphere = 0.5 * scene_diagonal(scene)
+        heur = [HEURISTIC_GLOBAL] if self.maps == "single" else [HEURISTIC_CAUSTIC, HEURISTIC_GLOBAL]
+        given = self.radius if len(self.radius) == self._n_maps() else self.radius * self._n_maps()
+        return jnp.stack([jnp.where(g > 0, g, h * bsphere) for g, h in zip(given, heur, strict=True)])
+
+    def render_pass(self, scene: SceneArrays, key, spp: int):
+        k_photons, k_view = jax.random.split(key)
+        photons = trace_photons(scene, key=k_photons, num_photons=self.num_photons,
+                                max_depth=self.max_depth, rr_depth=self.rr_depth)
+        r = self.radii(scene)
+        n = self._n_maps()
+        if self.radius_model == "global":
+            model = GlobalRadius(jnp.log(r[0]))
+            r = jnp.broadcast_to(r[0], (n,))
+        elif self.radius_model == "per_map":
+            model = PerMapRadius(jnp.log(r))
+        else:
+            model = AdaptiveRadius(jnp.log(r), jnp.asarray(self.alpha, r.dtype))
+        R = jnp.maximum(self.gather_radius, r) if self.gather_radius > 0 else 2.0 * r
+        problem = view_problem(scene, photons, key=k_view, spp=spp, max_depth=self.max_depth,
+                               gather_radius=tuple(R[i] for i in range(n)), k=self.k,
+                               layout=self.maps, direct=self.direct, cos_min=self.cos_min)
+        img = problem_image(problem, model, self.kernel, self.shape) * spp
+        bad = ~jnp.isfinite(img)
+        return jnp.where(bad, 0.0, img), jnp.sum(jnp.any(bad, axis=-1))

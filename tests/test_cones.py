@@ -1,0 +1,262 @@
+"""Cone estimator kernels, their exact derivatives and radius fitting on synthetic photon sets.
+
+The oracles: numerical quadrature (normalisation), a constant-density photon lattice (its
+irradiance is known exactly), float64 central differences (gradients), and a reference rendered at
+a known radius from the same photons (the fit must recover the radius)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxray._errors import ConfigError
+from jaxray.cones.estimate import (
+    AdaptiveRadius,
+    ConeProblem,
+    GlobalRadius,
+    MapGather,
+    PerMapRadius,
+    kernel_sum,
+    problem_image,
+    radius_model,
+)
+from jaxray.cones.fit import fit_radius, model_for
+from jaxray.cones.kernels import KERNELS, R_MIN, evaluate
+
+
+def brute_neighbors(queries, points, valid, radius, k):
+    """Oracle neighbour lists: the k nearest valid points within ``radius`` (numpy)."""
+    d2 = ((queries[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+    d2 = np.where(valid[None, :] & (d2 < radius * radius), d2, np.inf)
+    idx = np.argsort(d2, axis=1, kind="stable")[:, :k]
+    dk = np.take_along_axis(d2, idx, axis=1)
+    idx = np.where(np.isfinite(dk), idx, len(points))
+    count = np.isfinite(d2).sum(1)
+    return idx, dk, count
+
+
+def plane_gather(queries, photons_xy, power, radius, k, dtype=np.float32):
+    """A MapGather of photons on the plane z = 0 (contribution = photon power)."""
+    q = np.concatenate([queries, np.zeros((len(queries), 1))], 1)
+    p = np.concatenate([photons_xy, np.zeros((len(photons_xy), 1))], 1)
+    idx, d2, count = brute_neighbors(q, p, np.ones(len(p), bool), radius, k)
+    pw = np.concatenate([power, np.zeros((1, 3))])[idx]
+    return MapGather(
+        dist2=jnp.asarray(d2, dtype),
+        contrib=jnp.asarray(pw, dtype),
+        count=jnp.asarray(count, jnp.int32),
+        overflow=jnp.asarray(count > k),
+        gather_radius=jnp.asarray(radius, dtype),
+    )
+
+
+@pytest.mark.parametrize("name", sorted(KERNELS))
+def test_kernel_normalisation_quadrature(name):
+    """Gauss-Legendre quadrature of 2 pi s K(s) over [0, r] is 1 (0.531 for Pavicic's weight with
+    the box normalisation: the 47 % underestimate), for several radii and shapes."""
+    K = KERNELS[name]
+    x, w = np.polynomial.legendre.leggauss(400)
+    shapes = [K.shape, 2.5 * K.shape] if K.has_shape else [K.shape]
+    with jax.enable_x64(True):
+        for r in (0.01, 1.0, 37.0):
+            for s in shapes:
+                t = (x + 1) / 2 * r
+                val = evaluate(K, jnp.asarray(t * t), jnp.asarray(r), jnp.asarray(s, jnp.float64))
+                total = float(np.sum(w / 2 * r * 2 * np.pi * t * np.asarray(val)))
+                expect = 0.5311549 if name == "gaussian_naive" else 1.0
+                assert total == pytest.approx(expect, rel=1e-6), (r, s)
+                # zero outside the support
+                out = evaluate(K, jnp.asarray([1.0001 * r * r, 4 * r * r]), jnp.asarray(r),
+                               jnp.asarray(s))
+                assert np.all(np.asarray(out) == 0)
+
+
+@pytest.mark.parametrize("name", sorted(KERNELS))
+def test_constant_density_plane_exact_irradiance(name):
+    """Photons of power E h^2 on a lattice of spacing h carry irradiance E; every normalised
+    kernel returns it (lattice quadrature error only), the naive Gaussian 0.531 E."""
+    h, r, E = 0.02, 1.0, 3.0
+    g = np.arange(-1.5, 1.5 + h / 2, h)
+    xy = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    power = np.full((len(xy), 3), E * h * h)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-0.3, 0.3, (16, 2))
+    K = KERNELS[name]
+    with jax.enable_x64(True):
+        mp = plane_gather(q, xy, power, radius=r, k=len(xy), dtype=np.float64)
+        est = kernel_sum(name, mp.dist2, jnp.full((16,), r), jnp.asarray(K.shape), mp.contrib)
+    est = np.asarray(est)
+    expect = 0.5311549 * E if name == "gaussian_naive" else E
+    tol = 2e-3 if K.continuous else 1e-2  # box/truncated: lattice points on the support's edge
+    np.testing.assert_allclose(est.mean(0), expect, rtol=tol)
+    np.testing.assert_allclose(est, expect, rtol=5 * tol)
+
+
+@pytest.mark.parametrize("name", sorted(KERNELS))
+def test_gradients_match_float64_finite_differences(name):
+    """d/dr (per query), d/ds and d/dcontrib of kernel_sum by reverse and forward mode equal
+    central differences in float64 (random neighbours, none near the support's edge)."""
+    K = KERNELS[name]
+    rng = np.random.default_rng(1)
+    with jax.enable_x64(True):
+        r0 = rng.uniform(0.8, 1.5, 6)
+        u = rng.uniform(0, 0.95, (6, 9))
+        u = np.where(np.abs(u - 0.5) < 0.02, 0.4, u)
+        d2 = jnp.asarray(u * (r0[:, None] ** 2))
+        d2 = d2.at[:, 0].set(0.0)  # photon exactly at the query (cone: sqrt at 0)
+        c = jnp.asarray(rng.uniform(0, 1, (6, 9, 3)))
+        wts = jnp.asarray(rng.normal(size=(6, 3)))
+
+        def f(r, s, c):
+            return jnp.sum(kernel_sum(name, d2, r, s, c) * wts)
+
+        r = jnp.asarray(r0)
+        s = jnp.asarray(K.shape * 1.3, jnp.float64)
+        g_r, g_s, g_c = jax.grad(f, argnums=(0, 1, 2))(r, s, c)
+        jf_r, jf_s = jax.jacfwd(f, argnums=(0, 1))(r, s, c)
+        eps = 1e-6
+        fd_r = np.array([(f(r.at[i].add(eps), s, c) - f(r.at[i].add(-eps), s, c)) / (2 * eps)
+                         for i in range(6)])
+        fd_s = (f(r, s + eps, c) - f(r, s - eps, c)) / (2 * eps)
+        fd_c = (f(r, s, c.at[2, 3, 1].add(eps)) - f(r, s, c.at[2, 3, 1].add(-eps))) / (2 * eps)
+        np.testing.assert_allclose(g_r, fd_r, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(jf_r, fd_r, rtol=1e-6, atol=1e-9)
+        assert float(g_s) == pytest.approx(float(fd_s), rel=1e-6, abs=1e-9)
+        assert float(jf_s) == pytest.approx(float(fd_s), rel=1e-6, abs=1e-9)
+        assert float(g_c[2, 3, 1]) == pytest.approx(float(fd_c), rel=1e-6)
+        if not K.has_shape:
+            assert float(g_s) == 0.0
+        # a kernel whose value is zero at r has a nonzero r-derivative only for photons inside
+        assert np.all(np.isfinite(g_r))
+
+
+def test_gradients_clean_at_tiny_and_huge_radius():
+    """With jax_debug_nans, gradients through the fit's objective are finite for r -> 0 (log r
+    = -60) and r -> infinity (log r = +60), for every model and the shape parameter."""
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-1, 1, (300, 2))
+    mp = plane_gather(rng.uniform(-0.5, 0.5, (32, 2)), xy, np.full((300, 3), 0.01), 0.5, 64)
+    prob = ConeProblem(maps=(mp,), base=jnp.zeros((32, 3)), width=8, height=4, spp=1)
+    ref = jnp.ones((4, 8, 3))
+    with jax.debug_nans(True):
+        for log_r in (-60.0, 60.0, 0.0):
+            for model in (
+                GlobalRadius(jnp.asarray(log_r)),
+                PerMapRadius(jnp.asarray([log_r])),
+                AdaptiveRadius(jnp.asarray([log_r]), jnp.asarray(0.5)),
+            ):
+                for name in ("gaussian", "cone", "epanechnikov"):
+
+                    def loss(m, s, name=name):
+                        return jnp.mean((problem_image(prob, m, name, s) - ref) ** 2)
+
+                    g_m, g_s = jax.grad(loss, argnums=(0, 1))(model, jnp.asarray(3.0))
+                    for leaf in jax.tree_util.tree_leaves(g_m) + [g_s]:
+                        assert np.all(np.isfinite(np.asarray(leaf))), (log_r, model, name)
+    # r below R_MIN is clamped: the estimate of a photon at the query is finite
+    out = kernel_sum("gaussian", jnp.zeros((1, 1)), jnp.asarray([0.0]), jnp.asarray(4.0),
+                     jnp.ones((1, 1, 1)))
+    assert np.isfinite(float(out[0, 0])) and float(out[0, 0]) > 1.0 / (np.pi * R_MIN**2) / 10
+
+
+def _synthetic_views(seed, n_photons=4000):
+    """Photons on z = 0 whose density varies (a bright Gaussian blob on a dim floor), two 16x16
+    views of different parts of the plane, neighbour lists within radius 0.4."""
+    rng = np.random.default_rng(seed)
+    uniform = rng.uniform(-1.2, 1.2, (n_photons // 2, 2))
+    blob = rng.normal(0.2, 0.15, (n_photons // 2, 2))
+    xy = np.concatenate([uniform, blob])
+    power = np.full((n_photons, 3), 1.0 / n_photons) * np.array([1.0, 0.8, 0.5])
+    views = []
+    for lo, hi in ((-0.6, 0.6), (-0.9, 0.3)):
+        g = np.linspace(lo, hi, 16)
+        q = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+        mp = plane_gather(q, xy, power, radius=0.4, k=256)
+        views.append(ConeProblem(maps=(mp,), base=jnp.zeros((256, 3)), width=16, height=16,
+                                 spp=1))
+    return views
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return _synthetic_views(3)
+
+
+@pytest.mark.parametrize("solver", ["lm", "bfgs"])
+def test_fit_recovers_known_radius(synthetic, solver):
+    """The reference is the estimator's own image at r* = 0.13: both solvers recover r* from
+    r = 0.3 (noise-free: same photons), and the MSE drops to ~0."""
+    r_true = 0.13
+    refs = [np.asarray(problem_image(p, GlobalRadius(jnp.log(jnp.asarray(r_true))), "gaussian",
+                                     4.0)) for p in synthetic]
+    res = fit_radius(synthetic, refs, model=model_for("global", 1, 0.3), solver=solver,
+                     max_steps=200)
+    r_fit = res.params()["radius"]
+    assert r_fit == pytest.approx(r_true, rel=1e-3), res.to_json()
+    assert res.final_mse < 1e-6 * res.initial_mse
+    assert res.iterations > 1 and res.converged and not res.at_gather_radius
+
+
+def test_fit_recovers_radius_and_shape(synthetic):
+    """Radius and Gaussian shape fitted jointly (LM) recover (r*, s*) = (0.2, 7)."""
+    model_true = GlobalRadius(jnp.log(jnp.asarray(0.2)))
+    refs = [np.asarray(problem_image(p, model_true, "gaussian", 7.0)) for p in synthetic]
+    res = fit_radius(synthetic, refs, model=model_for("global", 1, 0.25), shape=3.0,
+                     fit_shape=True, max_steps=300)
+    assert res.params()["radius"] == pytest.approx(0.2, rel=1e-2)
+    assert res.shape == pytest.approx(7.0, rel=3e-2)
+
+
+def test_fit_adaptive_recovers_alpha(synthetic):
+    """The adaptive model recovers (r_0, alpha) = (0.12, 0.5) from (0.2, 0)."""
+    true = AdaptiveRadius(jnp.log(jnp.asarray([0.12])), jnp.asarray(0.5))
+    refs = [np.asarray(problem_image(p, true, "epanechnikov", 1.0)) for p in synthetic]
+    res = fit_radius(synthetic, refs, model=model_for("adaptive", 1, 0.2), kernel="epanechnikov",
+                     max_steps=200)
+    p = res.params()
+    assert p["radius"][0] == pytest.approx(0.12, rel=1e-2)
+    assert p["alpha"] == pytest.approx(0.5, abs=1e-2)
+    again = radius_model(p, 1)
+    np.testing.assert_allclose(
+        problem_image(synthetic[0], again, "epanechnikov", 1.0),
+        problem_image(synthetic[0], res.model, "epanechnikov", 1.0), rtol=1e-5)
+
+
+def test_fit_against_true_irradiance_generalises():
+    """Against the *true* irradiance (not the estimator's own image), the fitted radius
+    balances bias and noise: it beats r/2 and 2r on views of a fresh photon set too."""
+    train = _synthetic_views(4, n_photons=3000)
+    test = _synthetic_views(5, n_photons=3000)
+
+    def truth(lo, hi):
+        g = np.linspace(lo, hi, 16)
+        x, y = np.meshgrid(g, g)
+        dens = 0.5 / 2.4**2 * ((np.abs(x) <= 1.2) & (np.abs(y) <= 1.2))
+        dens = dens + 0.5 * np.exp(-((x - 0.2) ** 2 + (y - 0.2) ** 2) / (2 * 0.15**2)) / (
+            2 * np.pi * 0.15**2)
+        return (dens[..., None] * np.array([1.0, 0.8, 0.5])).astype(np.float32)
+
+    refs = [truth(-0.6, 0.6), truth(-0.9, 0.3)]
+    res = fit_radius(train, refs, model=model_for("global", 1, 0.2))
+    r = res.params()["radius"]
+    from jaxray.cones.fit import mse
+
+    held = mse(test, refs, res.model, "gaussian", 4.0)
+    for factor in (0.5, 2.0):
+        other = mse(test, refs, model_for("global", 1, r * factor), "gaussian", 4.0)
+        assert held < other, (r, factor, held, other)
+    assert res.final_mse < res.initial_mse
+
+
+def test_fit_rejects_discontinuous_kernels_and_bad_input(synthetic):
+    refs = [np.zeros((16, 16, 3), np.float32)] * 2
+    with pytest.raises(ConfigError, match="discontinuous"):
+        fit_radius(synthetic, refs, model=model_for("global", 1, 0.2), kernel="box")
+    with pytest.raises(ConfigError, match="shape"):
+        fit_radius(synthetic, [np.zeros((8, 8, 3))] * 2, model=model_for("global", 1, 0.2))
+    with pytest.raises(ConfigError, match="solver"):
+        fit_radius(synthetic, refs, model=model_for("global", 1, 0.2), solver="adam")
+    with pytest.raises(ConfigError, match="2 radii"):
+        fit_radius(synthetic, refs, model=model_for("per_map", 2, 0.2))
+    with pytest.raises(ConfigError, match="radius model"):
+        radius_model({"model": "knn"}, 1)
