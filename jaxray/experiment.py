@@ -110,14 +110,20 @@ def scene_key(scene) -> str:
 def _settings(scene, fields: dict):
     from .scene.description import IntegratorSettings
 
-    base = scene.integrator
     return IntegratorSettings(
         type=fields["integrator"],
         max_depth=fields["max_depth"],
         rr_depth=fields["rr_depth"],
         spp_per_pass=fields["spp_per_pass"],
-        params=tuple(sorted(fields["params"].items())) if fields["params"] else base.params,
+        params=tuple(sorted(fields["params"].items())),
     )
+
+
+def _with_scene_params(scene, fields: dict) -> dict:
+    """The scene file's integrator parameters (when it names the same integrator), then the
+    method's: the resolved run configuration holds all of them."""
+    own = dict(scene.integrator.params) if fields["integrator"] == scene.integrator.type else {}
+    return {**fields, "params": {**own, **fields["params"]}}
 
 
 def _check_jaxray(scene, fields: dict, where: str) -> None:
@@ -178,16 +184,14 @@ def _expand(cfg: ExperimentConfig, scene) -> tuple[list[tuple[Method, str | None
         if m.integrator != ALL_INTEGRATORS:
             out.append((m, None))
             continue
-        for bad in m.exclude:
+        for bad in m.exclude:  # configs may exclude integrators that are not registered yet
             if bad not in INTEGRATORS:
-                raise ConfigError(
-                    f"{m.where}: exclude names {bad!r}, which is not a registered integrator "
-                    f"({', '.join(INTEGRATORS)})"
-                )
+                skipped.append({"method": m.name, "integrator": bad,
+                                "reason": "excluded, and not registered"})  # fmt: skip
         for name in INTEGRATORS:
             if name in explicit or name in m.exclude:
                 continue
-            fields = _method_fields(cfg, scene, m, name)
+            fields = _with_scene_params(scene, _method_fields(cfg, scene, m, name))
             try:
                 make(_settings(scene, fields), m.where)
             except JaxrayError as e:
@@ -254,6 +258,7 @@ def plan(cfg: ExperimentConfig, scene, reference_key: str) -> tuple[list[Run], l
                 fields["accel"] = None
                 fields["params"].setdefault("variant", MITSUBA_DEFAULT_VARIANT)
             else:
+                fields = _with_scene_params(scene, fields)
                 _check_jaxray(scene, fields, where)
             config = {
                 "format": RUN_FORMAT,
@@ -301,7 +306,7 @@ def reference_key(cfg: ExperimentConfig, scene) -> str:
 def _reference_fields(cfg: ExperimentConfig, scene) -> dict:
     ref = cfg.reference
     it = scene.integrator
-    return {
+    fields = {
         "format": RUN_FORMAT,
         "scene": cfg.scene,
         "scene_key": scene_key(scene),
@@ -316,6 +321,7 @@ def _reference_fields(cfg: ExperimentConfig, scene) -> dict:
         "spp_per_pass": ref.spp_per_pass or it.spp_per_pass,
         "params": dict(ref.params),
     }
+    return _with_scene_params(scene, fields)
 
 
 def _check_reference(cfg: ExperimentConfig, scene) -> None:
@@ -331,6 +337,12 @@ def reference_image(cfg: ExperimentConfig, scene, out: Path, *, progress: bool =
     if ref.image is not None:
         img = read_image(ref.image)
         info = {"image": ref.image, "key": reference_key(cfg, scene)}
+        k = img.shape[0] // h
+        if k > 1 and img.shape[:2] == (k * h, k * w):
+            # a box-filtered render at k x the resolution, averaged over k x k blocks, is the
+            # box-filtered render at this resolution
+            img = img.reshape(h, k, w, k, 3).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+            info["downsampled"] = k
     else:
         fields = _reference_fields(cfg, scene)
         key = _hash(fields)

@@ -17,6 +17,7 @@ import pytest
 from jaxray import metrics
 from jaxray.cli import main
 from jaxray.config import load_experiment
+from jaxray.data import has_data
 from jaxray.experiment import (
     load_base_scene,
     log_passes,
@@ -75,8 +76,8 @@ reference: {integrator: path, spp: 4}
          ["scene", "missing.xml", "does not exist"]),
         (BASE + "methods:\n  - {name: a, renderer: mitsuba, accel: bvh}\n", 6,
          ["methods[0].accel", "mitsuba"]),
-        (BASE + "methods:\n  - {name: a, integrator: '*', exclude: [nosuch]}\n", 6,
-         ["exclude", "nosuch"]),
+        (BASE + "methods:\n  - {name: a, exclude: [path]}\n", 6,
+         ["methods[0].exclude", "integrator: '*'"]),
         (BASE + "methods:\n  - {name: a\n", 7, ["malformed YAML"]),
     ],
 )  # fmt: skip
@@ -107,9 +108,9 @@ def test_missing_config_file_and_other_experiment_in_out(tmp_path, capsys):
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_checked_in_configs_plan(path):
     """Every checked-in experiment parses and every run it names is a valid combination."""
+    if "data:" in path.read_text() and not has_data():
+        pytest.skip("needs the data folder (JAXRAY_DATA)")
     cfg = load_experiment(path)
-    if cfg.scene.startswith("/") and not Path(cfg.scene).is_file():
-        pytest.skip(f"scene {cfg.scene} not available")
     runs, _ = plan(cfg, load_base_scene(cfg), "ref")
     assert runs and len({r.key for r in runs}) == len(runs)
 
@@ -275,3 +276,69 @@ def test_dry_run_lists_runs_as_done(killed_and_resumed, capsys):
     assert main(["experiment", str(SMOKE), "--out", str(out), "--dry-run"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == N_RUNS and all(" done " in line for line in lines)
+
+
+# ------------------------------------------------------------------------------------ notebooks
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+
+
+def _code_cells(path: Path) -> list[str]:
+    nb = json.loads(path.read_text())
+    return ["".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code"]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_is_valid_nbformat_4_and_compiles(path):
+    import ast
+
+    nb = json.loads(path.read_text())
+    assert nb["nbformat"] == 4 and isinstance(nb["nbformat_minor"], int)
+    assert nb["metadata"]["kernelspec"]["language"] == "python"
+    assert nb["cells"]
+    for cell in nb["cells"]:
+        assert cell["cell_type"] in ("markdown", "code") and isinstance(cell["metadata"], dict)
+        assert isinstance(cell["source"], list) and all(isinstance(s, str) for s in cell["source"])
+        if cell["cell_type"] == "code":
+            assert cell["outputs"] == [] and cell["execution_count"] is None  # stored clean
+    code = _code_cells(path)
+    assert code
+    for src in code:
+        tree = ast.parse(src)
+        # notebooks use the library; they define none of their own
+        assert not [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.ClassDef))]
+        roots = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+                 for a in n.names}  # fmt: skip
+        roots |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert roots <= {"jaxray", "numpy", "matplotlib", "os", "pathlib", "dataclasses"}, roots
+
+
+def test_run_table_notebook_executes(killed_and_resumed, monkeypatch):
+    """The run-table notebook, top to bottom, on the finished smoke sweep (it renders nothing)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    _, out, _, _, _ = killed_and_resumed
+    monkeypatch.setenv("JAXRAY_NOTEBOOK_OUT", str(out))
+    namespace: dict = {}
+    for src in _code_cells(ROOT / "notebooks" / "02_experiment_table.ipynb"):
+        exec(compile(src, "02_experiment_table.ipynb", "exec"), namespace)  # noqa: S102
+    plt.close("all")
+    assert namespace["result"].rendered == [] and len(namespace["rows"]) == N_RUNS
+
+
+def test_docs_example_config_plans(tmp_path):
+    """The example in docs/experiments.md is a valid experiment."""
+    import re
+
+    import yaml
+
+    from jaxray.config import parse_experiment
+
+    (block,) = re.findall(
+        r"```yaml\n(.*?)```", (ROOT / "docs" / "experiments.md").read_text(), re.DOTALL
+    )
+    cfg = parse_experiment(yaml.safe_load(block), "docs/experiments.md", tmp_path)
+    runs, _ = plan(cfg, load_base_scene(cfg), "ref")
+    assert {r.method for r in runs} >= {"path"} and len(runs) >= 8
