@@ -23,6 +23,10 @@ from .._errors import SceneError
 
 INTEGRATORS: dict[str, str] = {
     "path": "path:PathIntegrator",
+    "raycast": "raycast:RaycastIntegrator",
+    "zbuffer": "zbuffer:ZBufferIntegrator",
+    "photon": "photon:PhotonIntegrator",
+    "sppm": "sppm:SPPMIntegrator",
     "cone": "cone:ConeIntegrator",
 }
 

@@ -69,6 +69,10 @@ class SceneArrays(eqx.Module):
     #: Unit geometric normal by the winding (v1-v0) x (v2-v0); zero for degenerate faces.
     tri_n: Float[Array, "F 3"]
     tri_area: Float[Array, " F"]
+    #: Per-corner shading normals (F, 3 corners, xyz): area-weighted averages of the normals of
+    #: the faces sharing the vertex (within a shape, by vertex index); a face's own normal where
+    #: that average vanishes. Used by Gouraud / Phong shading (``integrators.raycast``).
+    tri_vn: Float[Array, "F 3 3"]
     tri_material: Int[Array, " F"]
     #: Radiance of the diffuse area emitter on each face's front side (zero if none).
     tri_emission: Float[Array, "F 3"]
@@ -118,6 +122,7 @@ def scene_arrays(
     norm = np.linalg.norm(cross, axis=1)
     area = 0.5 * norm
     tri_n = cross / np.where(norm > 0, norm, 1.0)[:, None]
+    tri_vn = _vertex_normals(len(vertices), faces, cross, tri_n)
 
     # Lights are picked in proportion to their power (pi * A * L for a one-sided diffuse emitter,
     # 4 pi I for a point light), by luminance.
@@ -140,6 +145,7 @@ def scene_arrays(
         tri_p=jnp.asarray(p, dtype),
         tri_n=jnp.asarray(tri_n, dtype),
         tri_area=jnp.asarray(area, dtype),
+        tri_vn=jnp.asarray(tri_vn, dtype),
         tri_material=jnp.asarray(tri_material),
         tri_emission=jnp.asarray(tri_emission, dtype),
         tri_light_pmf=jnp.asarray(tri_light_pmf, dtype),
@@ -160,6 +166,17 @@ def scene_arrays(
         "bsdf_kinds": [type(t).__name__ for t in tables],
     }
     return arrays, stats
+
+
+def _vertex_normals(num_vertices: int, faces, cross, tri_n) -> np.ndarray:
+    """(F, 3, 3) unit normals at each face corner: the sum of the (area-weighted) face normals
+    ``cross`` around each vertex, normalised; the face's own normal where the sum vanishes."""
+    acc = np.zeros((num_vertices, 3))
+    for c in range(3):
+        np.add.at(acc, faces[:, c], cross)
+    vn = acc[faces]  # (F, 3, 3)
+    length = np.linalg.norm(vn, axis=-1, keepdims=True)
+    return np.where(length > 0, vn / np.where(length > 0, length, 1.0), tri_n[:, None, :])
 
 
 def _bsdf_tables(bsdfs: list[AbstractBSDF], dtype):
