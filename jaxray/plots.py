@@ -40,7 +40,9 @@ def error_vs_time(series, path, *, metrics=("mse", "relmse"), title: str = "") -
     """
     plt = _pyplot()
     metrics = list(metrics) or ["mse"]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.2), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(5.2 * len(metrics), 4.2), squeeze=False, layout="constrained"
+    )
     methods = list(dict.fromkeys(m for m, _, _ in series))
     colours = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(methods)}
     styles = ["-", "--", ":", "-."]

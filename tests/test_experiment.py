@@ -342,3 +342,21 @@ def test_docs_example_config_plans(tmp_path):
     cfg = parse_experiment(yaml.safe_load(block), "docs/experiments.md", tmp_path)
     runs, _ = plan(cfg, load_base_scene(cfg), "ref")
     assert {r.method for r in runs} >= {"path"} and len(runs) >= 8
+
+
+def test_reference_image_file_is_box_downsampled_or_rejected(tmp_path):
+    from jaxray import ConfigError
+    from jaxray.experiment import reference_image
+    from jaxray.io import write_image
+
+    rng = np.random.default_rng(0)
+    big = rng.random((16, 16, 3)).astype(np.float32)
+    write_image(tmp_path / "ref.exr", big)
+    text = BASE.replace("reference: {integrator: path, spp: 4}", "reference: {image: ref.exr}")
+    cfg = load_experiment(_write(tmp_path, text + "methods:\n  - {name: a}\n"))
+    img, info = reference_image(cfg, load_base_scene(cfg), tmp_path / "out")
+    assert info["downsampled"] == 2 and img.shape == (8, 8, 3)
+    np.testing.assert_allclose(img[3, 5], big[6:8, 10:12].mean(axis=(0, 1)), rtol=1e-6)
+    write_image(tmp_path / "ref.exr", big[:12])
+    with pytest.raises(ConfigError, match=r"exp.yaml:4: reference: reference image .* is 16x12"):
+        reference_image(cfg, load_base_scene(cfg), tmp_path / "out")
