@@ -1,7 +1,12 @@
-"""Loader-level bad input: every file in tests/data/bad/*.yaml must raise SceneError whose message
+"""Bad input. Loader level: every file in tests/data/bad/*.yaml must raise SceneError whose message
 starts with the file's path and contains each ``# expect:`` line of the file (the field path, the
 line number and what was expected). Bad meshes are also checked through ``load_mesh`` directly, and
-random corruptions of a valid scene dict must never escape as anything but SceneError."""
+random corruptions of a valid scene dict must never escape as anything but SceneError.
+
+CLI level: every scene file of the corpus (YAML, pbrt ``tests/data/bad/pbrt``, Mitsuba XML
+``tests/data/bad/xml``, and ``tests/data/bad/cli``: files that load but cannot be rendered) run
+through ``jaxray.cli.main`` in-process: exit code 2, exactly one line on stderr naming the file and
+holding every expectation, no traceback, nothing on stdout, no output directory created."""
 
 from __future__ import annotations
 
@@ -22,11 +27,28 @@ BAD_YAML = sorted(BAD.glob("*.yaml"))
 
 
 def _expectations(path: Path) -> list[str]:
-    return [
-        line.split("# expect:", 1)[1].strip()
-        for line in path.read_text().splitlines()
-        if line.startswith("# expect:")
-    ]
+    """``# expect: TEXT`` lines (YAML, pbrt) and ``<!-- expect: TEXT -->`` lines (XML)."""
+    out = []
+    for line in path.read_text().splitlines():
+        if line.startswith("# expect:"):
+            out.append(line.split("# expect:", 1)[1].strip())
+        elif line.startswith("<!-- expect:") and line.rstrip().endswith("-->"):
+            out.append(line.split("<!-- expect:", 1)[1].rstrip()[:-3].strip())
+    return out
+
+
+#: Every scene file of the corpus (mesh files are reached through the YAML files naming them).
+CORPUS = sorted(
+    [*BAD_YAML, *(BAD / "pbrt").glob("*.pbrt"), *(BAD / "xml").glob("*.xml")]
+    + sorted((BAD / "cli").glob("*.yaml"))
+)
+
+
+def test_corpus_is_complete():
+    """>= 50 bad scene files (the issue's minimum), each stating what its message must say."""
+    assert len(CORPUS) >= 50, len(CORPUS)
+    for p in CORPUS:
+        assert _expectations(p), f"{p} has no expect line"
 
 
 def test_every_bad_file_has_expectations():
@@ -193,3 +215,60 @@ def test_corrupted_dict_gives_scene_error_or_scene(path, junk):
         assert str(e).startswith("<dict>"), str(e)
     else:
         assert np.isfinite(scene.triangles()[0]).all()
+
+
+# ------------------------------------------------------------------------------ CLI, in-process
+@pytest.mark.parametrize("path", CORPUS, ids=[f"{p.parent.name}/{p.name}" for p in CORPUS])
+def test_cli_bad_input_exits_2_with_one_message_and_writes_nothing(path, tmp_path, capsys):
+    from jaxray.cli import EXIT_BAD_INPUT, main
+
+    out = tmp_path / "out"
+    rc = main(["render", str(path), "--out", str(out), "--no-progress"])
+    cap = capsys.readouterr()
+    assert rc == EXIT_BAD_INPUT == 2
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1, cap.err
+    msg = lines[0]
+    assert msg.startswith("jaxray: error: "), msg
+    assert path.name in msg, msg
+    for expected in _expectations(path):
+        assert expected in msg, f"{expected!r} not in {msg!r}"
+    assert "Traceback" not in cap.err and "jax._src" not in cap.err
+    assert cap.out == ""
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--spp", "-3"], "argument --spp: expected a positive integer, got -3"),
+        (["--spp", "0"], "argument --spp: expected a positive integer, got 0"),
+        (["--width", "0"], "argument --width: expected a positive integer, got 0"),
+        (["--height", "many"], "argument --height: expected a positive integer, got 'many'"),
+        (["--max-depth", "-1"], "argument --max-depth: expected a positive integer, got -1"),
+    ],
+)
+def test_cli_absurd_arguments_exit_2(args, expected, tmp_path, capsys):
+    from jaxray.cli import main
+
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as info:
+        main(["render", "cornell-box", "--out", str(out), "--no-progress", *args])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_cli_unreadable_scene_file(tmp_path, capsys):
+    """A scene path that exists but cannot be read as a file (a directory named .yaml; running as
+    root, permission bits would not stop a read)."""
+    from jaxray.cli import main
+
+    bad = tmp_path / "scene.yaml"
+    bad.mkdir()
+    out = tmp_path / "out"
+    assert main(["render", str(bad), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0], err
+    assert not out.exists()

@@ -1,0 +1,6 @@
+# expect: camera.fov
+camera: {origin: [0, 0, -5], target: [0, 0, 0], fov: .nan}
+materials:
+  white: {reflectance: [0.8, 0.8, 0.8]}
+shapes:
+  - {type: rectangle, material: white, emitter: {radiance: [1, 1, 1]}}

@@ -1,0 +1,6 @@
+# expect: camera.fov: is 270
+camera: {origin: [0, 0, -5], target: [0, 0, 0], fov: 270}
+materials:
+  white: {reflectance: [0.8, 0.8, 0.8]}
+shapes:
+  - {type: rectangle, material: white, emitter: {radiance: [1, 1, 1]}}

@@ -1,0 +1,7 @@
+# expect: integrator.max_depth
+integrator: {type: path, max_depth: -1}
+camera: {origin: [0, 0, -5], target: [0, 0, 0]}
+materials:
+  white: {reflectance: [0.8, 0.8, 0.8]}
+shapes:
+  - {type: rectangle, material: white, emitter: {radiance: [1, 1, 1]}}

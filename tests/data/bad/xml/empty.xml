@@ -1,0 +1,1 @@
+<!-- expect: empty.xml:2: malformed XML: no element found -->

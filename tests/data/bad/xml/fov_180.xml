@@ -1,0 +1,9 @@
+<!-- expect: fov_180.xml:3: <sensor type="perspective">: fov 180.0; expected 0 < fov < 180 degrees -->
+<scene version="3.0.0">
+<sensor type="perspective">
+    <float name="fov" value="180"/>
+    <transform name="to_world"><lookat origin="0,0,-5" target="0,0,0" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="4"/></film>
+</sensor>
+<shape type="rectangle"><emitter type="area"/></shape>
+</scene>

@@ -1,0 +1,2 @@
+<!-- expect: the root element must be <scene> -->
+<shape type="rectangle"/>

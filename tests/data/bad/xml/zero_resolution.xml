@@ -1,0 +1,9 @@
+<!-- expect: zero_resolution.xml:6: <film type="hdrfilm">: resolution 0x4; expected positive width and height -->
+<scene version="3.0.0">
+<sensor type="perspective">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0,0,-5" target="0,0,0" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="0"/><integer name="height" value="4"/></film>
+</sensor>
+<shape type="rectangle"><emitter type="area"/></shape>
+</scene>
