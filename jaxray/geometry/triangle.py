@@ -77,19 +77,30 @@ def triangle_distance_soa(o, k, s, v):
     """Elementwise (broadcasting) form of :func:`triangle_distance`: ``o, k, s`` are 3-lists of ray
     components, ``v`` a 9-list ``v0x, v0y, v0z, v1x, ..., v2z``. Written on separate component
     arrays so that batched calls are plain vectorised elementwise loops (no small trailing axes)."""
-    kx, ky, kz = k
     zero = o[0] - o[0]  # run-time 0 (nan for a non-finite origin: then no hit)
+    a = project_vertex_soa(o, k, s, *v[0:3], zero)
+    b = project_vertex_soa(o, k, s, *v[3:6], zero)
+    c = project_vertex_soa(o, k, s, *v[6:9], zero)
+    return distance_from_projected(a, b, c, zero)
 
-    def project(vx, vy, vz):
-        rx, ry, rz = vx - o[0], vy - o[1], vz - o[2]
-        pick = lambda kk: jnp.where(kk == 0, rx, jnp.where(kk == 1, ry, rz))
-        pz = pick(kz)
-        # (+ zero: keep every product rounded, so results are bit-identical in every program)
-        return pick(kx) - (s[0] * pz + zero), pick(ky) - (s[1] * pz + zero), s[2] * pz
 
-    ax, ay, az = project(*v[0:3])
-    bx, by, bz = project(*v[3:6])
-    cx, cy, cz = project(*v[6:9])
+def project_vertex_soa(o, k, s, vx, vy, vz, zero):
+    """A vertex in the ray's sheared frame (the ray is the +z axis from the origin): ``(x, y, z)``.
+    Watertightness rests on a shared vertex projecting to the same values for every triangle, so
+    a caller may project each vertex once per ray and reuse it (``BruteForce`` does)."""
+    kx, ky, kz = k
+    rx, ry, rz = vx - o[0], vy - o[1], vz - o[2]
+    pick = lambda kk: jnp.where(kk == 0, rx, jnp.where(kk == 1, ry, rz))
+    pz = pick(kz)
+    # (+ zero: keep every product rounded, so results are bit-identical in every program)
+    return pick(kx) - (s[0] * pz + zero), pick(ky) - (s[1] * pz + zero), s[2] * pz
+
+
+def distance_from_projected(a, b, c, zero):
+    """``(ok, t, u, v)`` from the three projected vertices (see :func:`project_vertex_soa`)."""
+    ax, ay, az = a
+    bx, by, bz = b
+    cx, cy, cz = c
     U = _edge(bx, by, cx, cy, zero)
     V = _edge(cx, cy, ax, ay, zero)
     W = _edge(ax, ay, bx, by, zero)

@@ -31,6 +31,7 @@ from ..geometry.frame import (
     to_world,
 )
 from ..geometry.sampling import square_to_triangle
+from ..sampler import uniforms
 from ..scene.arrays import SceneArrays
 
 #: Uniform numbers one bounce consumes: light pick, 2 light position, 3 BSDF (direction and lobe),
@@ -81,19 +82,12 @@ class PathIntegrator(eqx.Module):
         return _trace(self, scene, key, sample_index, spp)
 
 
-def _uniforms(key, sample_index, stream, dims):
-    def one(i):
-        return jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, i), stream), (dims,))
-
-    return jax.vmap(one)(sample_index)
-
-
 def _camera_rays(scene: SceneArrays, key, sample_index, spp):
     cam = scene.camera
     pixel = sample_index // spp
     px = (pixel % cam.width).astype(jnp.float32)
     py = (pixel // cam.width).astype(jnp.float32)
-    u = _uniforms(key, sample_index, 0, 2)
+    u = uniforms(key, sample_index, 0, 2)
     film = jnp.stack([px, py], axis=-1) + u
     return jax.vmap(lambda f: generate_ray(cam, f))(film)
 
@@ -172,7 +166,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         cont = hit & (k + 1 < max_depth)
 
         mat = scene.tri_material[prim]
-        u = _uniforms(key, sample_index, k + 1, _DIMS_PER_BOUNCE)
+        u = uniforms(key, sample_index, k + 1, _DIMS_PER_BOUNCE)
 
         def shade(p, ng, wo, mat, u):
             s, tt = coordinate_system(ng)
