@@ -22,6 +22,7 @@ checkpoint, so a killed reference render resumes.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -45,6 +46,8 @@ from .io import atomic_path, read_image, write_image, write_json
 
 #: Bumped when the meaning of a resolved run configuration changes (it is part of every run key).
 RUN_FORMAT = 1
+#: Advisory lock file held by the process running an experiment in its output directory.
+LOCK = ".lock"
 #: Parameters of the ``mitsuba`` renderer (its integrator is Mitsuba's ``path``).
 MITSUBA_PARAMS = ("variant",)
 MITSUBA_DEFAULT_VARIANT = "llvm_ad_rgb"
@@ -211,9 +214,15 @@ def plan(cfg: ExperimentConfig, scene, reference_key: str) -> tuple[list[Run], l
     top_param_axes = [a for a in cfg.sweep if a.field.startswith("params.")]
     used_param_axes: set[str] = set()
     for m, _ in methods:
-        if m.renderer == "mitsuba" and not mitsuba_available():
-            skipped.append({"method": m.name, "reason": "mitsuba is not importable"})
-            continue
+        if m.renderer == "mitsuba":
+            if not mitsuba_available():
+                skipped.append({"method": m.name, "reason": "mitsuba is not importable"})
+                continue
+            missing = mitsuba_unsupported(scene, dict(m.params).get("variant"))
+            if missing:
+                skipped.append({"method": m.name, "reason": "Mitsuba cannot render this scene "
+                                "exactly: " + "; ".join(missing)})  # fmt: skip
+                continue
         own = {a.field for a in m.sweep}
         fields0 = _method_fields(cfg, scene, m, None)
         axes = []
@@ -465,6 +474,14 @@ def import_mitsuba(variant: str):
     return mi
 
 
+def mitsuba_unsupported(scene, variant: str | None = None) -> list[str]:
+    """What ``jaxray.interop.to_mitsuba`` cannot export faithfully from ``scene`` (empty: all)."""
+    from .interop import to_mitsuba
+
+    import_mitsuba(variant or MITSUBA_DEFAULT_VARIANT)
+    return to_mitsuba(scene)[1]
+
+
 def _plan_passes(spp: int, preferred: int) -> int:
     return max(k for k in range(1, min(preferred, spp) + 1) if spp % k == 0)
 
@@ -663,9 +680,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
 
     Configuration problems raise :class:`ConfigError` before anything is written. A run that raises
     at render time is recorded in ``runs/<key>/error.txt`` and the others go on (it is retried on
-    the next invocation)."""
-    from tqdm.auto import tqdm
-
+    the next invocation). One process at a time holds ``out`` (``out/.lock``)."""
     out = Path(out)
     scene = load_base_scene(cfg)
     _check_reference(cfg, scene)
@@ -686,10 +701,33 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
             done = finished(out / "runs" / r.key, r) is not None
             log(f"{r.key}  {'done' if done else 'todo'}  {r.label}")
         return ExperimentResult(out, [], [], [], [], skipped_methods)
-    if out.is_dir():
-        for p in out.iterdir():
-            if _is_temp(p):
-                p.unlink()
+    with _exclusive(out):
+        return _run(cfg, out, scene, runs, skipped_methods, progress, log)
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path):
+    """Hold ``out/.lock`` (an advisory lock, released when the process ends, even by SIGKILL)."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / LOCK, "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ConfigError(f"{out}: another jaxray experiment is running there") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log) -> ExperimentResult:
+    from tqdm.auto import tqdm
+
+    for p in out.iterdir():
+        if _is_temp(p):
+            p.unlink()
     experiment = {
         "name": cfg.name, "description": cfg.description, "source": cfg.source,
         "scene": cfg.scene, "reference": dataclasses.asdict(cfg.reference),
@@ -697,9 +735,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
                  for r in runs],
         "skipped_methods": skipped_methods, "versions": versions(),
     }  # fmt: skip
-    write_json(exp_file, experiment)
+    write_json(out / "experiment.json", experiment)
     reference, ref_info = reference_image(cfg, scene, out, progress=progress, log=log)
-    write_json(exp_file, {**experiment, "reference_image": ref_info})
+    write_json(out / "experiment.json", {**experiment, "reference_image": ref_info})
     results: dict[str, dict] = {}
     rendered, skipped_runs, failed = [], [], []
     todo = []

@@ -107,7 +107,12 @@ def test_missing_config_file_and_other_experiment_in_out(tmp_path, capsys):
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_checked_in_configs_plan(path):
-    """Every checked-in experiment parses and every run it names is a valid combination."""
+    """Every checked-in runner experiment parses and every run it names is a valid combination
+    (configs of the study scripts in experiments/, without ``methods:``, are not runner configs)."""
+    import yaml
+
+    if "methods" not in yaml.safe_load(path.read_text()):
+        pytest.skip(f"{path.name} is a study script's config, not a runner experiment")
     if "data:" in path.read_text() and not has_data():
         pytest.skip("needs the data folder (JAXRAY_DATA)")
     cfg = load_experiment(path)
@@ -228,7 +233,18 @@ def test_killed_sweep_resumes_only_the_missing_runs(killed_and_resumed):
     assert again.rendered == [] and len(again.skipped_runs) == N_RUNS
     assert [r["key"] for r in again.rows] == [r["key"] for r in resumed.rows]
     _files_are_whole(out)
-    assert not [p for p in out.rglob(".*") if p.is_file()]  # no temporary files left
+    assert [p.name for p in out.rglob(".*") if p.is_file()] == [".lock"]  # no temporary files
+
+
+def test_a_second_process_on_the_same_out_is_refused(killed_and_resumed, capsys):
+    import fcntl
+
+    _, out, _, _, _ = killed_and_resumed
+    with open(out / ".lock", "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running experiment holds it
+        assert main(["experiment", str(SMOKE), "--out", str(out), "--no-progress"]) == 2
+        fcntl.flock(f, fcntl.LOCK_UN)
+    assert "another jaxray experiment is running" in capsys.readouterr().err
 
 
 def test_run_table_and_outputs(killed_and_resumed):
@@ -360,3 +376,18 @@ def test_reference_image_file_is_box_downsampled_or_rejected(tmp_path):
     write_image(tmp_path / "ref.exr", big[:12])
     with pytest.raises(ConfigError, match=r"exp.yaml:4: reference: reference image .* is 16x12"):
         reference_image(cfg, load_base_scene(cfg), tmp_path / "out")
+
+
+@pytest.mark.skipif(not mitsuba_available(), reason="needs the mitsuba package")
+def test_mitsuba_method_is_skipped_for_a_scene_it_cannot_render(tmp_path):
+    scene = (ROOT / "configs" / "scenes" / "cornell-box.yaml").read_text()
+    scene = scene.replace("box: {type: diffuse, reflectance: [0.45, 0.3, 0.9], two_sided: false}",
+                          "box: {type: phong, specular: 0.4, exponent: 30}")  # fmt: skip
+    assert "phong" in scene
+    (tmp_path / "phong.yaml").write_text(scene)
+    text = BASE.replace("cornell-box", "phong.yaml")
+    text += "methods:\n  - {name: a}\n  - {name: mi, renderer: mitsuba}\n"
+    cfg = load_experiment(_write(tmp_path, text))
+    runs, skipped = plan(cfg, load_base_scene(cfg), "ref")
+    assert [r.method for r in runs] == ["a"]
+    assert [s["method"] for s in skipped] == ["mi"] and "phong" in skipped[0]["reason"].lower()
