@@ -94,33 +94,54 @@ def scene_fingerprint(scene: Scene, *parts) -> str:
     return h.hexdigest()
 
 
-def _load_checkpoint(path: Path, fingerprint: str, shape):
+def _load_checkpoint(path: Path, fingerprint: str, shape, state=None):
+    """(passes done, running sum, render time, integrator state or None). ``state`` (the fresh
+    state of a stateful integrator) gives the structure the saved ``state_<i>`` leaves fill."""
     if not path.is_file():
-        return 0, None, 0.0
+        return 0, None, 0.0, state
     try:
         with np.load(path, allow_pickle=False) as z:
-            if str(z["fingerprint"]) != fingerprint or tuple(z["sum"].shape) != shape:
+            leaves, treedef = jax.tree_util.tree_flatten(state)
+            saved = [np.asarray(z[f"state_{i}"]) if f"state_{i}" in z else None
+                     for i in range(len(leaves))]
+            if (
+                str(z["fingerprint"]) != fingerprint
+                or tuple(z["sum"].shape) != shape
+                or any(v is None or v.shape != jnp.shape(x) for v, x in zip(saved, leaves))
+            ):
                 raise JaxrayError(
                     f"{path}: checkpoint belongs to another render (scene, seed or spp differ); "
                     "remove it or pass another output directory"
                 )
-            return int(z["passes"]), np.asarray(z["sum"], np.float32), float(z["time_s"])
+            if state is not None:
+                state = jax.tree_util.tree_unflatten(
+                    treedef, [jnp.asarray(v, jnp.asarray(x).dtype) for v, x in zip(saved, leaves)]
+                )
+            return (int(z["passes"]), np.asarray(z["sum"], np.float32), float(z["time_s"]),
+                    state)
     except JaxrayError:
         raise
     except Exception as e:  # noqa: BLE001 (any unreadable npz: corrupt, truncated, not a zip)
         raise JaxrayError(f"{path}: unreadable checkpoint ({e}); remove it to start over") from None
 
 
-def _save_checkpoint(path: Path, fingerprint: str, passes: int, total, time_s: float):
+def _save_checkpoint(path: Path, fingerprint: str, passes: int, total, time_s: float,
+                     state=None):
     from .io import atomic_path
 
+    leaves = {f"state_{i}": np.asarray(x)
+              for i, x in enumerate(jax.tree_util.tree_leaves(state))}
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, fingerprint=fingerprint, passes=passes, sum=np.asarray(total),
-                 time_s=time_s)
+                 time_s=time_s, **leaves)
 
 
 def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int | None):
     h, w = arrays.camera.height, arrays.camera.width
+    if hasattr(integrator, "init_state"):
+        return jax.jit(
+            lambda arrays, key, state: integrator.render_pass(arrays, key, spp_pass, state)
+        )
     if hasattr(integrator, "render_pass"):
         return jax.jit(lambda arrays, key: integrator.render_pass(arrays, key, spp_pass))
 
@@ -162,6 +183,12 @@ def render(
     ``checkpoint_every_s`` seconds and after the last pass). If it exists and belongs to the same
     scene, seed and pass plan, rendering resumes after its last completed pass; the result equals
     an uninterrupted render. The caller removes it once the outputs are written.
+
+    Stateful (progressive) integrators define ``init_state(arrays) -> state`` (a pytree of
+    arrays) and ``render_pass(arrays, key, spp, state) -> (pixel_sum, nonfinite_count, state)``;
+    the state is carried from pass to pass and saved in the checkpoint. Optional
+    ``resolve(mean, state, spp) -> image`` turns the running mean of the pixel sums into the
+    image (default: the mean), ``state_stats(arrays, state) -> dict`` adds to the stats.
     """
     spp = scene.spp if spp is None else spp
     if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or spp <= 0:
@@ -177,8 +204,10 @@ def render(
 
     base_key = jax.random.key(seed)
     step = _build_pass(integ, arrays, spp_pass, num_devices)
+    state = integ.init_state(arrays) if hasattr(integ, "init_state") else None
+    carry = () if state is None else (state,)
     t0 = time.perf_counter()
-    compiled = step.lower(arrays, base_key).compile()
+    compiled = step.lower(arrays, base_key, *carry).compile()
     compile_s = time.perf_counter() - t0
 
     if progress is None:
@@ -190,9 +219,9 @@ def render(
     if checkpoint is not None:
         checkpoint = Path(checkpoint)
         fingerprint = scene_fingerprint(scene, seed, spp, spp_pass, integ)
-        loaded = _load_checkpoint(checkpoint, fingerprint, (h, w, 3))
+        loaded = _load_checkpoint(checkpoint, fingerprint, (h, w, 3), state)
         if loaded[1] is not None:
-            first, saved, t_render = loaded
+            first, saved, t_render, state = loaded
             total = jnp.asarray(saved)
     stats = dict(host_stats, resumed_from_pass=first)
     bar = tqdm(total=n_pass, initial=first, desc="render", unit="pass", disable=not progress,
@@ -200,7 +229,10 @@ def render(
     last_save = time.perf_counter()
     for i in range(first, n_pass):
         t1 = time.perf_counter()
-        pixel_sum, bad = compiled(arrays, jax.random.fold_in(base_key, i))
+        out = compiled(arrays, jax.random.fold_in(base_key, i), *([] if state is None else [state]))
+        pixel_sum, bad = out[:2]
+        if state is not None:
+            state = out[2]
         total = total + pixel_sum
         total.block_until_ready()
         t_render += time.perf_counter() - t1
@@ -209,13 +241,13 @@ def render(
         if checkpoint is not None and (
             i == n_pass - 1 or time.perf_counter() - last_save >= checkpoint_every_s
         ):
-            _save_checkpoint(checkpoint, fingerprint, i + 1, total, t_render)
+            _save_checkpoint(checkpoint, fingerprint, i + 1, total, t_render, state)
             last_save = time.perf_counter()
         if callback is not None:
             done = (i + 1) * spp_pass
-            callback(i, np.asarray(total / done), {"time_s": t_render, "spp": done})
+            callback(i, _resolve(integ, total, state, done), {"time_s": t_render, "spp": done})
     bar.close()
-    image = np.asarray(total / (n_pass * spp_pass), dtype=np.float32)
+    image = _resolve(integ, total, state, n_pass * spp_pass)
     samples = h * w * n_pass * spp_pass
     stats.update(
         time_s=t_render,
@@ -230,5 +262,14 @@ def render(
         max_depth=getattr(integ, "max_depth", None),
         resolution=[w, h],
     )
+    if hasattr(integ, "state_stats"):
+        stats.update(integ.state_stats(arrays, state))
     return RenderResult(image=image, stats=stats)
+
+
+def _resolve(integ, total, state, spp: int) -> np.ndarray:
+    mean = total / spp
+    if hasattr(integ, "resolve"):
+        mean = integ.resolve(mean, state, spp)
+    return np.asarray(mean, dtype=np.float32)
 
