@@ -48,6 +48,9 @@ from .io import atomic_path, read_image, write_image, write_json
 RUN_FORMAT = 1
 #: Advisory lock file held by the process running an experiment in its output directory.
 LOCK = ".lock"
+#: What the runner writes at the top of the output directory (besides experiment.json).
+OUTPUT_NAMES = ("runs", "reference", "runs.csv", "runs.json", "progress.csv", "error_vs_time.png",
+                "equal_time.png")  # fmt: skip
 #: Parameters of the ``mitsuba`` renderer (its integrator is Mitsuba's ``path``).
 MITSUBA_PARAMS = ("variant",)
 MITSUBA_DEFAULT_VARIANT = "llvm_ad_rgb"
@@ -695,6 +698,13 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
             raise ConfigError(
                 f"{out}: holds experiment {prev.get('name')!r}, not {cfg.name!r}; "
                 "use another --out directory"
+            )
+    elif out.is_dir():
+        ours = sorted(p.name for p in out.iterdir() if p.name in OUTPUT_NAMES)
+        if ours:
+            raise ConfigError(
+                f"{out}: holds {', '.join(ours)} but no experiment.json (not written by a jaxray "
+                "experiment, or by one killed before it started); use another --out directory"
             )
     if dry_run:
         for r in runs:

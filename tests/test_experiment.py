@@ -103,6 +103,13 @@ def test_missing_config_file_and_other_experiment_in_out(tmp_path, capsys):
     assert main(["experiment", str(cfg), "--out", str(out), "--no-progress"]) == 2
     assert "holds experiment 'other'" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["experiment.json"]
+    # a directory with a table of unknown origin is not written into either
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "runs.csv").write_text("mine\n")
+    assert main(["experiment", str(cfg), "--out", str(other), "--no-progress"]) == 2
+    assert "holds runs.csv but no experiment.json" in capsys.readouterr().err
+    assert (other / "runs.csv").read_text() == "mine\n" and len(list(other.iterdir())) == 1
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
