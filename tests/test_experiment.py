@@ -398,3 +398,17 @@ def test_mitsuba_method_is_skipped_for_a_scene_it_cannot_render(tmp_path):
     runs, skipped = plan(cfg, load_base_scene(cfg), "ref")
     assert [r.method for r in runs] == ["a"]
     assert [s["method"] for s in skipped] == ["mi"] and "phong" in skipped[0]["reason"].lower()
+
+
+def test_parameter_axes_reach_the_integrator(tmp_path):
+    """A ``params.<field>`` axis sets that field of the integrator class (here PathIntegrator's
+    rr_depth, which registry.make accepts as a parameter)."""
+    from jaxray.experiment import _settings
+    from jaxray.integrators.registry import make
+
+    text = BASE + "methods:\n  - {name: a}\nsweep:\n  params.rr_depth: [2, 3]\n"
+    cfg = load_experiment(_write(tmp_path, text))
+    scene = load_base_scene(cfg)
+    runs, _ = plan(cfg, scene, "ref")
+    assert [r.config["params"] for r in runs] == [{"rr_depth": 2}, {"rr_depth": 3}]
+    assert [make(_settings(scene, r.config)).rr_depth for r in runs] == [2, 3]
