@@ -1,12 +1,29 @@
 """Orthonormal frames and robust ray spawning (single ray; vmap outside)."""
 
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
 from jaxtyping import Array, Float
 
-# Mitsuba's float32 RayEpsilon (2^-24 * 1500) and ShadowEpsilon: offsets scale with |p|, so scenes
-# far from the origin keep a spawn offset above the float spacing of their coordinates.
-RAY_EPSILON = 2.0**-24 * 1500.0
-SHADOW_EPSILON = RAY_EPSILON * 10.0
+#: Integer-ULP spawn offsets (Waechter & Binder, "A Fast and Robust Method for Avoiding
+#: Self-Intersection", Ray Tracing Gems ch. 6): component ``i`` of a hit point moves
+#: ``OFFSET_ULPS * n_i`` units in the last place of that component along the geometric normal
+#: ``n``, or ``OFFSET_FLOOR * n_i`` (scaled to the dtype's precision) when ``|p_i| < OFFSET_ORIGIN``
+#: (near zero, float spacing is far finer than the error of a point interpolated from vertices of
+#: larger magnitude). The offset is a fixed number of float spacings of the point itself, so it is
+#: invariant under scaling, and under translation it grows only as fast as the spacing of the
+#: coordinates does. W&B use 256 spacings; 16 is enough here (hit points are interpolated from the
+#: vertices and the triangle test is watertight: no acne on the stress suite's grazing-lit plane
+#: at any translation up to 1e6), and 256 spacings of 1e5 are already 2 units: measured on the
+#: half-size-1 closed box, 256 leaks light from translation 1e5 on, 16 stays closed up to 3e4 with
+#: a single leaking pixel at 1e5 (``experiments/stress.py``).
+OFFSET_ULPS = 16.0
+OFFSET_ORIGIN = 1.0 / 32.0
+OFFSET_FLOOR = 1.0 / 65536.0
+
+#: Shadow rays end at ``1 - SHADOW_EPSILON`` of the (unnormalised) segment to the light sample,
+#: so the light's own surface is not counted as an occluder.
+SHADOW_EPSILON = 2.0**-24 * 15000.0
 
 
 def normalize(v: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
@@ -33,7 +50,17 @@ def to_world(v, s, t, n):
 
 
 def offset_origin(p: Float[Array, "3"], n: Float[Array, "3"], d: Float[Array, "3"]):
-    """Move ``p`` off its surface (geometric normal ``n``) to the side ``d`` points to."""
-    mag = (1.0 + jnp.max(jnp.abs(p))) * RAY_EPSILON
-    side = jnp.where(jnp.dot(n, d) >= 0, 1.0, -1.0).astype(p.dtype)
-    return p + (side * mag) * n
+    """Move ``p`` off its surface (geometric normal ``n``, any length) to the side ``d`` points
+    to, by integer-ULP offsetting (see :data:`OFFSET_ULPS`). Branch-free; exact bit arithmetic on
+    the float's integer representation (monotone for floats of one sign), so the result is the
+    ``k``-th representable float away from ``p_i`` in the direction ``n_i`` points to."""
+    dt = p.dtype
+    it = jnp.int64 if dt == jnp.float64 else jnp.int32
+    # float64 points carry 2^-29 of float32's relative error: same offset in ulps, finer floor
+    floor = OFFSET_FLOOR * float(np.finfo(dt).eps / np.finfo(np.float32).eps)
+    nn = n * lax.rsqrt(jnp.maximum(jnp.sum(n * n), jnp.finfo(dt).tiny))
+    nn = jnp.where(jnp.dot(n, d) >= 0, nn, -nn)
+    k = (OFFSET_ULPS * nn).astype(it)  # truncation toward 0, as in the reference code
+    bits = lax.bitcast_convert_type(p, it)
+    moved = lax.bitcast_convert_type(bits + jnp.where(p < 0, -k, k), dt)
+    return jnp.where(jnp.abs(p) < OFFSET_ORIGIN, p + floor * nn, moved)

@@ -41,10 +41,12 @@ def test_pathological_lights_are_finite_under_debug_nans():
     strict=True,
     raises=FloatingPointError,
     reason=(
-        "jaxray/accel/bvh.py build_bvh: node rows store the child references as int32 bit-cast into "
-        "the float array (refs.view(fdt), cols 12-13) and tris col 9 the face id; some of those bit "
-        "patterns are float NaNs, so jnp.asarray(nodes) raises under jax_debug_nans: no scene can be "
-        "built with jax_debug_nans on (build outside, then enable it, as the tests here do)"
+        "jaxray/accel/bvh.py node layout: leaf references ~x are stored as int32 bit-cast into the "
+        "float node rows (cols 12-13); for x < 2^23 those patterns are float NaNs (0xFF800001.. "
+        "0xFFFFFFFF), so jnp.asarray(nodes) in build_bvh raises under jax_debug_nans (traversal "
+        "itself runs clean: only the transfer is checked). Fix, verified on a copy (this test and "
+        "tests/test_accel.py pass): bias leaf refs by 2^nmant, ~(x + 2^23), decode ~cur - 2^23 in "
+        "_traverse.leaf_phase; patch handed to the lead"
     ),
 )
 def test_build_accel_under_debug_nans():

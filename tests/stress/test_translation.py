@@ -2,9 +2,13 @@
 scaled), light leaks through closed geometry and self-intersection acne.
 
 What is asserted here is what holds today; the full sweep (up to 1e6, and the cases that fail) is
-measured by ``experiments/stress.py``. Known limit (measured): ``offset_origin`` spawns rays
-``RAY_EPSILON * (1 + max|p|)`` (~8.9e-5 * |p|) off the surface, so geometry thinner than that
-(relative to its distance from the origin, with a floor of ~8.9e-5 world units) is tunnelled.
+measured by ``experiments/stress.py``. Spawn offsets are integer-ULP offsets along the geometric
+normal (``jaxray.geometry.frame.offset_origin``, Waechter & Binder): 16 float spacings of the point,
+so a wall thinner than that is tunnelled; a half-size-1 box far out is 2 / ulp(T) spacings thick
+(64 at T = 3e5). Known limits (measured, see the report): from T = 1e5 a few pixels of the closed
+box leak (hit points interpolated past a box edge by a float spacing: W&B offsets are normal-only),
+and from T ~ 1e4 the radius-1 furnace loses energy because shadow rays end at
+``1 - SHADOW_EPSILON`` of the segment while the light sample is not offset off the emitter.
 """
 
 import numpy as np
@@ -16,11 +20,11 @@ from . import RENDERER, SCALES, SCENE_CASES, lit_plane, rel_mse, run_scene_case
 
 #: (case, what, values) asserted in the default suite.
 HOLDS = {
-    "cornell": {"translate": (1e2, 1e3, 1e4), "scale": SCALES},
-    "furnace": {"translate": (1e2,), "scale": (1e-2, 1e2, 1e4)},
-    "closed_box": {"translate": (1e2, 1e3, 1e4), "scale": SCALES},
+    "cornell": {"translate": (1e2, 1e4, 1e6), "scale": SCALES},
+    "furnace": {"translate": (1e2, 1e3), "scale": (1e-2, 1e2, 1e4)},
+    "closed_box": {"translate": (1e2, 1e4, 3e4), "scale": SCALES},
     "lit_plane": {"translate": (1e2, 1e4, 1e6), "scale": (1e-4, 1e4)},
-    "lit_plane_grazing": {"translate": (1e2, 1e4), "scale": (1e-4, 1e4)},
+    "lit_plane_grazing": {"translate": (1e2, 1e4, 1e6), "scale": (1e-4, 1e4)},
 }
 PARAMS = [(c, w, v) for c, d in HOLDS.items() for w, vs in d.items() for v in vs]
 
@@ -50,13 +54,30 @@ def test_transformed_case_holds(references, name, what, value):
     assert m["ok"], {k: v for k, v in m.items() if k != "_image"}
 
 
-def test_cornell_translation_error_grows_but_stays_finite(references):
-    """At 1e6 mm float32 spacing is 0.0625 mm and the spawn offset ~89 mm: the image drifts
-    (measured rel. MSE ~2e-3), but nothing becomes NaN/Inf."""
-    ref = _reference(references, "cornell")["_image"]
-    m = run_scene_case(SCENE_CASES["cornell"], translate=1e6, reference=ref)
-    assert m["nonfinite_pixels"] == 0 and m["nonfinite_samples"] == 0
-    assert m["rel_mse"] < 1e-2
+def test_offset_is_a_fixed_number_of_float_spacings():
+    """``offset_origin`` moves each component by ``int(16 n_i)`` float spacings of that component
+    (to the side ``d`` points to) wherever ``|p_i| >= 1/32``, whatever the magnitude, and by
+    ``n_i / 65536`` near zero; the spawned point is on ``d``'s side of the surface plane."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxray.geometry.frame import offset_origin
+
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(512, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = rng.normal(size=(512, 3)).astype(np.float32)
+    mag = 10.0 ** rng.uniform(-6, 6, (512, 1))
+    p = (rng.choice([-1, 1], (512, 3)) * mag * rng.uniform(0.5, 1, (512, 3))).astype(np.float32)
+    q = np.asarray(jax.jit(jax.vmap(offset_origin))(jnp.asarray(p), n, d))
+    side = np.where(np.sum(n * d, axis=1, keepdims=True) >= 0, 1.0, -1.0)
+    k = np.trunc(16.0 * n * side).astype(np.int64)
+    ulps = (q.view(np.int32).astype(np.int64) - p.view(np.int32)) * np.sign(p).astype(np.int64)
+    big = np.abs(p) >= 1 / 32
+    np.testing.assert_array_equal(ulps[big], k[big])
+    np.testing.assert_allclose(q[~big], (p + n * side / 65536.0)[~big], rtol=1e-6, atol=1e-12)
+    moved = np.sum((q.astype(np.float64) - p) * n, axis=1) * side[:, 0]
+    assert np.all(moved > 0)
 
 
 @pytest.mark.slow  # one extra compile (~10-30 s on a loaded 2-core machine)
