@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, type=Path, help="output directory (runs resume here)")
     e.add_argument("--dry-run", action="store_true", help="list the runs and whether they are done")
     e.add_argument("--no-progress", action="store_true")
+    f = sub.add_parser("fit", help="fit the cone estimator's radius to a reference (DIR/fit.json)")
+    f.add_argument("config", type=Path, help="fit config, e.g. configs/experiments/cone_fit.yaml")
+    f.add_argument("--out", required=True, type=Path, help="output directory")
     return p
 
 
@@ -144,6 +147,15 @@ def cmd_experiment(args) -> int:
     return 1 if res.failed else 0
 
 
+def cmd_fit(args) -> int:
+    from .cones.fit import load_fit_config, run_fit_config
+
+    rep = run_fit_config(load_fit_config(args.config), args.out, source=str(args.config))
+    print(f"wrote {args.out}/fit.json: {rep['params']}, MSE {rep['initial_mse']:.4g} -> "
+          f"{rep['final_mse']:.4g} in {rep['iterations']} steps, {rep['time_s']:.2f} s")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -151,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_render(args)
         if args.command == "experiment":
             return cmd_experiment(args)
+        if args.command == "fit":
+            return cmd_fit(args)
     except JaxrayError as e:
         print(f"jaxray: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

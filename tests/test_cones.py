@@ -260,3 +260,41 @@ def test_fit_rejects_discontinuous_kernels_and_bad_input(synthetic):
         fit_radius(synthetic, refs, model=model_for("per_map", 2, 0.2))
     with pytest.raises(ConfigError, match="radius model"):
         radius_model({"model": "knn"}, 1)
+
+
+def test_fit_config_errors_exit_2(tmp_path, capsys):
+    """``jaxray fit`` on a malformed config prints one message naming file, line and field and
+    exits 2 without writing anything."""
+    from jaxray.cli import main
+    from jaxray.cones.fit import load_fit_config
+
+    cases = {
+        "missing.yaml": None,
+        "kernel.yaml": "scene: cornell-box\nkernel: gausian\n",
+        "key.yaml": "scene: cornell-box\nphotons: {num: 10, seeed: 1}\n",
+        "views.yaml": "scene: cornell-box\nviews:\n  train:\n    - {origin: [0, 0, 0]}\n",
+        "radius.yaml": "scene: cornell-box\nmaps: single\nradius: [1, 2]\n",
+        "negative.yaml": "scene: cornell-box\nradius: -3\n",
+    }
+    needles = {
+        "missing.yaml": "does not exist",
+        "kernel.yaml": "kernel",
+        "key.yaml": "seeed",
+        "views.yaml": "target",
+        "radius.yaml": "radius has 2 values",
+        "negative.yaml": "radius",
+    }
+    for name, text in cases.items():
+        p = tmp_path / name
+        if text is not None:
+            p.write_text(text)
+        out = tmp_path / ("out_" + name)
+        assert main(["fit", str(p), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert name in err and needles[name] in err, err
+        assert not out.exists()
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("scene: cornell-box\nradius: [20]\nmodel: adaptive\nalpha: 0.5\n"
+                  "views:\n  train:\n    - {origin: [1, 2, 3], target: [0, 0, 0]}\n")
+    cfg = load_fit_config(ok)
+    assert cfg.radius == (20.0,) and cfg.model == "adaptive" and cfg.train[0].origin == (1, 2, 3)

@@ -29,7 +29,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from .._errors import ConfigError
+from .._errors import ConfigError, JaxrayError
 from .estimate import AdaptiveRadius, ConeProblem, GlobalRadius, PerMapRadius, problem_image
 from .kernels import get_kernel
 
@@ -77,17 +77,31 @@ def images(problems: Sequence[ConeProblem], model, kernel: str, shape) -> list[n
     return [np.asarray(f(p, model, kernel, jnp.asarray(shape, jnp.float32))) for p in problems]
 
 
-def mse(problems: Sequence[ConeProblem], references, model, kernel: str, shape) -> float:
-    """Mean square error over all pixels and channels of the views."""
-    errs = [
-        np.mean((img.astype(np.float64) - np.asarray(ref, np.float64)) ** 2)
-        for img, ref in zip(images(problems, model, kernel, shape), references, strict=True)
-    ]
-    sizes = [np.asarray(ref).size for ref in references]
-    return float(np.average(errs, weights=sizes))
+def mse(problems: Sequence[ConeProblem], references, model, kernel: str, shape,
+        weights=None) -> float:
+    """Mean square error over the views' pixels and channels, weighted per pixel by ``weights``
+    (one (H, W) array per view; default 1)."""
+    num = den = 0.0
+    imgs = images(problems, model, kernel, shape)
+    for i, (img, ref) in enumerate(zip(imgs, references, strict=True)):
+        w = np.ones(img.shape[:2]) if weights is None else np.asarray(weights[i], np.float64)
+        err = (img.astype(np.float64) - np.asarray(ref, np.float64)) ** 2
+        num += float(np.sum(w[..., None] * err))
+        den += float(np.sum(w)) * img.shape[2]
+    return num / max(den, 1e-300)
 
 
-def _check(problems, references, model, kernel):
+def emitter_free_weights(problem: ConeProblem, emission_reference) -> np.ndarray:
+    """(H, W) pixel weights that leave out pixels whose emitted radiance seen directly (any
+    camera sample's ``base`` or the reference's emission-only render, ``max_depth: 1``) is not
+    zero: their error comes from where the pixel's samples fell on the emitter, not from the
+    kernel, and would swamp the photon estimate's error."""
+    base = np.asarray(problem.base).reshape(problem.height, problem.width, problem.spp, 3)
+    sees = (base.max(axis=(2, 3)) > 0) | (np.asarray(emission_reference).max(axis=-1) > 0)
+    return (~sees).astype(np.float32)
+
+
+def _check(problems, references, model, kernel, weights):
     K = get_kernel(kernel)
     if not K.continuous:
         raise ConfigError(
@@ -99,7 +113,14 @@ def _check(problems, references, model, kernel):
             f"fit_radius: {len(problems)} views and {len(references)} references; expected the "
             "same positive number"
         )
+    if weights is not None and len(weights) != len(problems):
+        raise ConfigError(f"fit_radius: {len(weights)} weight maps for {len(problems)} views")
     for i, (p, ref) in enumerate(zip(problems, references, strict=True)):
+        if weights is not None and tuple(np.shape(weights[i])) != (p.height, p.width):
+            raise ConfigError(
+                f"fit_radius: weights {i} has shape {np.shape(weights[i])}; expected "
+                f"({p.height}, {p.width})"
+            )
         if tuple(np.shape(ref)) != (p.height, p.width, 3):
             raise ConfigError(
                 f"fit_radius: reference {i} has shape {np.shape(ref)}; the view renders "
@@ -126,10 +147,12 @@ def fit_radius(
     rtol: float = 1e-5,
     atol: float = 1e-8,
     max_steps: int = 100,
+    weights: Sequence[Float[Array, "H W"]] | None = None,
 ) -> FitResult:
     """Fit ``model``'s parameters (and the kernel ``shape`` with ``fit_shape``) so that the views
-    of ``problems`` match ``references`` in MSE; returns the fitted model and the statistics."""
-    K = _check(problems, references, model, kernel)
+    of ``problems`` match ``references`` in MSE (per-pixel ``weights``, e.g.
+    :func:`emitter_free_weights`); returns the fitted model and the statistics."""
+    K = _check(problems, references, model, kernel, weights)
     if solver not in SOLVERS:
         raise ConfigError(f"fit_radius: solver is {solver!r}; expected one of {SOLVERS}")
     shape0 = float(K.shape if shape is None else shape)
@@ -137,8 +160,14 @@ def fit_radius(
     if shape0 <= lo:
         raise ConfigError(f"fit_radius: kernel {kernel!r} needs shape > {lo}, got {shape0}")
     refs = [jnp.asarray(r, jnp.float32) for r in references]
-    scale = [1.0 / max(float(jnp.sqrt(jnp.mean(r * r))), 1e-12) for r in refs]
-    n_total = sum(r.size for r in refs)
+    ws = [jnp.ones(r.shape[:2], jnp.float32) if weights is None else jnp.asarray(w, jnp.float32)
+          for r, w in zip(refs, weights or refs, strict=True)]
+    # residuals relative to the weighted RMS of all references: sum of squares ~ relative MSE
+    n_total = sum(float(jnp.sum(w)) * 3 for w in ws)
+    rms = math.sqrt(sum(float(jnp.sum(w[..., None] * r * r)) for r, w in zip(refs, ws, strict=True))
+                    / max(n_total, 1e-30))
+    scale = 1.0 / max(rms, 1e-12)
+    sqrt_w = [jnp.sqrt(w)[..., None] for w in ws]
     params, static = eqx.partition(model, eqx.is_inexact_array)
     y0 = (params, jnp.log(jnp.asarray(shape0 - lo, jnp.float32)))
 
@@ -148,18 +177,18 @@ def fit_radius(
         return eqx.combine(p, static), s
 
     def residuals(y, args):
-        probs, rs = args
+        probs, rs, sw = args
         m, s = unpack(y)
         out = []
-        for p, r, c in zip(probs, rs, scale, strict=True):
-            out.append(((problem_image(p, m, kernel, s) - r) * c).ravel())
-        return jnp.concatenate(out) / math.sqrt(n_total)
+        for p, r, w in zip(probs, rs, sw, strict=True):
+            out.append(((problem_image(p, m, kernel, s) - r) * (w * scale)).ravel())
+        return jnp.concatenate(out) / math.sqrt(max(n_total, 1.0))
 
     def objective(y, args):
         res = residuals(y, args)
         return jnp.sum(res * res)
 
-    args = (tuple(problems), tuple(refs))
+    args = (tuple(problems), tuple(refs), tuple(sqrt_w))
     if solver == "lm":
         solve = eqx.filter_jit(
             lambda y0, args: optx.least_squares(
@@ -174,7 +203,7 @@ def fit_radius(
                 max_steps=max_steps, throw=False,
             )
         )
-    initial = mse(problems, references, model, kernel, shape0)
+    initial = mse(problems, references, model, kernel, shape0, weights)
     t0 = time.perf_counter()
     sol = solve(y0, args)
     jax.block_until_ready(sol.value)
@@ -191,7 +220,7 @@ def fit_radius(
         shape=float(s),
         solver=solver,
         initial_mse=initial,
-        final_mse=mse(problems, references, fitted, kernel, float(s)),
+        final_mse=mse(problems, references, fitted, kernel, float(s), weights),
         iterations=int(sol.stats["num_steps"]),
         converged=bool(sol.result == optx.RESULTS.successful),
         time_s=elapsed,
@@ -210,3 +239,248 @@ def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: 
     if name == "adaptive":
         return AdaptiveRadius(jnp.log(jnp.asarray(r, jnp.float32)), jnp.asarray(alpha, jnp.float32))
     raise ConfigError(f"radius model is {name!r}; expected 'global', 'per_map' or 'adaptive'")
+
+
+# --------------------------------------------------------------------------------------------
+# `jaxray fit CONFIG --out DIR`
+
+_FIT_KEYS = ("scene", "width", "height", "photons", "spp", "k", "gather_radius", "kernel", "shape",
+             "fit_shape", "model", "radius", "alpha", "maps", "direct", "solver", "max_steps",
+             "reference", "views", "fresh_photon_seed", "max_depth")  # fmt: skip
+_PHOTON_KEYS = ("num", "seed")
+_REF_KEYS = ("spp", "seed")
+_VIEW_KEYS = ("origin", "target", "up", "fov")
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    origin: tuple | None = None
+    target: tuple | None = None
+    up: tuple = (0.0, 1.0, 0.0)
+    fov: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """A radius fit: the scene, the photon set, the views fitted and held out, the model."""
+
+    scene: str
+    width: int = 32
+    height: int = 32
+    num_photons: int = 20000
+    photon_seed: int = 1
+    fresh_photon_seed: int = 2
+    max_depth: int = 6
+    spp: int = 4
+    k: int = 96
+    gather_radius: float = 0.0
+    kernel: str = "gaussian"
+    shape: float | None = None
+    fit_shape: bool = False
+    model: str = "global"
+    radius: tuple = ()
+    alpha: float = 0.0
+    maps: str = "single"
+    direct: bool = False
+    solver: str = "lm"
+    max_steps: int = 60
+    reference_spp: int = 256
+    reference_seed: int = 11
+    train: tuple = (View(),)
+    held_out: tuple = ()
+
+
+def load_fit_config(path) -> FitConfig:
+    """Parse a fit config file; errors name the file, line and field."""
+    from pathlib import Path
+
+    from ..scene.yaml_format import (
+        _At,
+        _bool,
+        _check_keys,
+        _choice,
+        _int,
+        _mapping,
+        _num,
+        _str,
+        _vec3,
+        read_yaml,
+    )
+    from .estimate import MAP_LAYOUTS
+    from .kernels import KERNELS
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: fit config does not exist")
+    try:
+        doc = read_yaml(path)
+    except JaxrayError as e:
+        raise ConfigError(str(e)) from None
+    at = _At(str(path))
+    try:
+        d = _mapping(doc, at, "a fit config mapping (scene: ..., views: ...)")
+        _check_keys(d, _FIT_KEYS, at, required=("scene",))
+        kw: dict = {"scene": _str(d["scene"], at.key(d, "scene"))}
+        for name in ("width", "height", "spp", "k", "max_steps", "max_depth", "fresh_photon_seed"):
+            if name in d:
+                kw[name] = _int(d[name], at.key(d, name), lo=0 if "seed" in name else 1)
+        for name in ("gather_radius", "alpha"):
+            if name in d:
+                kw[name] = _num(d[name], at.key(d, name), lo=0 if name == "gather_radius" else None)
+        if "shape" in d:
+            kw["shape"] = _num(d["shape"], at.key(d, "shape"), lo=0, lo_open=True)
+        for name in ("fit_shape", "direct"):
+            if name in d:
+                kw[name] = _bool(d[name], at.key(d, name))
+        if "kernel" in d:
+            kw["kernel"] = _choice(d["kernel"], tuple(sorted(KERNELS)), at.key(d, "kernel"))
+        if "model" in d:
+            kw["model"] = _choice(d["model"], ("global", "per_map", "adaptive"), at.key(d, "model"))
+        if "maps" in d:
+            kw["maps"] = _choice(d["maps"], MAP_LAYOUTS, at.key(d, "maps"))
+        if "solver" in d:
+            kw["solver"] = _choice(d["solver"], SOLVERS, at.key(d, "solver"))
+        if "radius" in d:
+            v = d["radius"]
+            vals = v if isinstance(v, list) else [v]
+            ra = at.key(d, "radius")
+            kw["radius"] = tuple(_num(x, ra.index(v, i) if isinstance(v, list) else ra, lo=0,
+                                      lo_open=True) for i, x in enumerate(vals))
+        if "photons" in d:
+            pa = at.key(d, "photons")
+            p = _mapping(d["photons"], pa)
+            _check_keys(p, _PHOTON_KEYS, pa)
+            if "num" in p:
+                kw["num_photons"] = _int(p["num"], pa.key(p, "num"), lo=1)
+            if "seed" in p:
+                kw["photon_seed"] = _int(p["seed"], pa.key(p, "seed"), lo=0)
+        if "reference" in d:
+            ra = at.key(d, "reference")
+            r = _mapping(d["reference"], ra)
+            _check_keys(r, _REF_KEYS, ra)
+            if "spp" in r:
+                kw["reference_spp"] = _int(r["spp"], ra.key(r, "spp"), lo=1)
+            if "seed" in r:
+                kw["reference_seed"] = _int(r["seed"], ra.key(r, "seed"), lo=0)
+        if "views" in d:
+            va = at.key(d, "views")
+            v = _mapping(d["views"], va)
+            _check_keys(v, ("train", "held_out"), va, required=("train",))
+            for split in ("train", "held_out"):
+                if split not in v:
+                    continue
+                sa = va.key(v, split)
+                items = v[split]
+                if not isinstance(items, list) or (split == "train" and not items):
+                    raise sa.error(f"expected a list of views, got {items!r}")
+                views = []
+                for i, item in enumerate(items):
+                    ia = sa.index(items, i)
+                    m = _mapping(item, ia, "a view {origin: [x, y, z], target: [x, y, z]}")
+                    _check_keys(m, _VIEW_KEYS, ia, required=("origin", "target"))
+                    views.append(View(
+                        origin=_vec3(m["origin"], ia.key(m, "origin")),
+                        target=_vec3(m["target"], ia.key(m, "target")),
+                        up=_vec3(m.get("up", [0, 1, 0]), ia.key(m, "up")),
+                        fov=_num(m["fov"], ia.key(m, "fov"), lo=0, hi=180, lo_open=True,
+                                 hi_open=True) if "fov" in m else None,
+                    ))
+                kw[split] = tuple(views)
+    except JaxrayError as e:
+        raise ConfigError(str(e)) from None
+    n_maps = 1 if kw.get("maps", "single") == "single" else 2
+    if len(kw.get("radius", ())) not in (0, 1, n_maps):
+        raise ConfigError(f"{path}: radius has {len(kw['radius'])} values; expected 1 or {n_maps}")
+    return FitConfig(**kw)
+
+
+def _view_scene(scene, view: View, cfg: FitConfig):
+    from ..scene.shapes import lookat
+
+    cam = dataclasses.replace(scene.camera, width=cfg.width, height=cfg.height)
+    if view.origin is not None:
+        cam = dataclasses.replace(cam, to_world=lookat(view.origin, view.target, view.up))
+    if view.fov is not None:
+        cam = dataclasses.replace(cam, fov=view.fov)
+    return scene.replace(camera=cam).validate()
+
+
+def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
+    """Fit, evaluate on the held-out views and on a fresh photon set, write ``out/fit.json`` (a
+    valid ``radius_file`` for ``integrator: cone``) and the fitted training view's image."""
+    from pathlib import Path
+
+    from ..io import write_image, write_json
+    from ..photons.maps import scene_diagonal
+    from ..photons.tracing import trace_photons
+    from ..render import render
+    from ..scene import load_scene
+    from ..scene.arrays import scene_arrays
+    from ..scene.description import IntegratorSettings
+    from .estimate import view_problem
+
+    out = Path(out)
+    base = load_scene(cfg.scene)
+    n_maps = 1 if cfg.maps == "single" else 2
+    scenes = {"train": [_view_scene(base, v, cfg) for v in cfg.train],
+              "held_out": [_view_scene(base, v, cfg) for v in cfg.held_out]}
+    arrays = {k: [scene_arrays(s)[0] for s in v] for k, v in scenes.items()}
+    a0 = arrays["train"][0]
+    bsphere = 0.5 * float(scene_diagonal(a0))
+    heur = [0.05 * bsphere] if n_maps == 1 else [0.0125 * bsphere, 0.05 * bsphere]
+    r0 = list(cfg.radius) if cfg.radius else heur
+    r0 = r0 * n_maps if len(r0) == 1 else r0
+    R = cfg.gather_radius or 4.0 * max(r0)
+    refs = {k: [render(s, spp=cfg.reference_spp, seed=cfg.reference_seed, integrator="path",
+                       progress=False).image for s in v] for k, v in scenes.items()}
+    emitted = {k: [render(s.replace(integrator=IntegratorSettings(type="path", max_depth=1)),
+                          spp=cfg.reference_spp, seed=cfg.reference_seed, progress=False).image
+                   for s in v] for k, v in scenes.items()}
+    trace = jax.jit(lambda a, key: trace_photons(a, key=key, num_photons=cfg.num_photons,
+                                                 max_depth=cfg.max_depth))
+    problem = jax.jit(lambda a, ph, key, R: view_problem(
+        a, ph, key=key, spp=cfg.spp, max_depth=cfg.max_depth, gather_radius=(R,) * n_maps, k=cfg.k,
+        layout=cfg.maps, direct=cfg.direct))
+    t0 = time.perf_counter()
+    photons = trace(a0, jax.random.key(cfg.photon_seed))
+    fresh = trace(a0, jax.random.key(cfg.fresh_photon_seed))
+    model = model_for(cfg.model, n_maps, r0, cfg.alpha)
+    regathers = 0
+    while True:
+        probs = {k: [problem(a, photons, jax.random.key(100 + i), R) for i, a in enumerate(v)]
+                 for k, v in arrays.items()}
+        weights = {k: [emitter_free_weights(p, e) for p, e in zip(v, emitted[k], strict=True)]
+                   for k, v in probs.items()}
+        res = fit_radius(probs["train"], refs["train"], model=model, kernel=cfg.kernel,
+                         shape=cfg.shape, fit_shape=cfg.fit_shape, solver=cfg.solver,
+                         max_steps=cfg.max_steps, weights=weights["train"])
+        if not res.at_gather_radius or regathers >= 3:
+            break
+        R, model, regathers = 2.0 * R, res.model, regathers + 1
+    total_s = time.perf_counter() - t0
+    shape = res.shape
+    heuristic = model_for("per_map" if n_maps == 2 else "global", n_maps, heur)
+    k0 = get_kernel(cfg.kernel).shape if cfg.shape is None else cfg.shape
+    probs_fresh = {k: [problem(a, fresh, jax.random.key(200 + i), R) for i, a in enumerate(v)]
+                   for k, v in arrays.items()}
+    evals = {}
+    for split in ("train", "held_out"):
+        for photon_set, ps in (("same_photons", probs), ("fresh_photons", probs_fresh)):
+            if not ps[split]:
+                continue
+            w = [emitter_free_weights(p, e) for p, e in zip(ps[split], emitted[split], strict=True)]
+            evals[f"{split}/{photon_set}"] = {
+                "heuristic_mse": mse(ps[split], refs[split], heuristic, cfg.kernel, k0, w),
+                "fitted_mse": mse(ps[split], refs[split], res.model, cfg.kernel, shape, w),
+            }
+    overflow = float(np.mean([float(jnp.mean(mp.overflow)) for p in probs["train"]
+                              for mp in p.maps]))
+    report = dict(res.to_json(), evaluation=evals, gather_radius=R, regathers=regathers,
+                  heuristic_radius=heur, neighbour_overflow_fraction=overflow,
+                  photons_stored=int(photons.valid.sum()), photon_overflow=bool(photons.overflow),
+                  total_time_s=total_s, config=dataclasses.asdict(cfg), source=source)
+    img = images(probs["train"][:1], res.model, cfg.kernel, shape)[0]
+    write_image(out / "fitted_train0.exr", img)
+    write_image(out / "reference_train0.exr", refs["train"][0])
+    write_json(out / "fit.json", report)
+    return report

@@ -1,0 +1,145 @@
+"""The cone estimator on the Cornell box: radius fit against a path-traced reference (with a
+held-out view and a fresh photon set), the voxel octree cache against direct gathers, and
+``integrator: cone`` through ``render``. One photon set and one set of views per module (their
+compilation dominates); 16x16 images."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxray.cones.cache import build_cache, cached_view, lookup, orientation
+from jaxray.cones.estimate import GlobalRadius, problem_image, view_problem
+from jaxray.cones.fit import emitter_free_weights, fit_radius, model_for, mse
+from jaxray.photons.tracing import trace_photons
+from jaxray.render import render
+from jaxray.scene import load_scene
+from jaxray.scene.arrays import scene_arrays
+from jaxray.scene.description import IntegratorSettings
+from jaxray.scene.shapes import lookat
+
+pytestmark = pytest.mark.slow
+
+N_PHOTONS = 12000
+GATHER = 90.0
+
+
+def _box(width=16, origin=(278.0, 273.0, -800.0), target=(278.0, 273.0, -799.0)):
+    sc = load_scene("cornell-box")
+    cam = dataclasses.replace(sc.camera, width=width, height=width,
+                              to_world=lookat(origin, target, (0.0, 1.0, 0.0)))
+    return sc.replace(camera=cam).validate()
+
+
+@pytest.fixture(scope="module")
+def box():
+    views = {"train": _box(), "held_out": _box(origin=(420.0, 330.0, -700.0),
+                                               target=(250.0, 230.0, 300.0))}
+    arrays = {k: scene_arrays(v)[0] for k, v in views.items()}
+    refs = {k: render(v, spp=256, integrator="path", progress=False, seed=11).image
+            for k, v in views.items()}
+    emitted = {k: render(v.replace(integrator=IntegratorSettings(type="path", max_depth=1)),
+                         spp=64, progress=False, seed=11).image for k, v in views.items()}
+    trace = jax.jit(lambda a, key: trace_photons(a, key=key, num_photons=N_PHOTONS, max_depth=6))
+    problem = jax.jit(lambda a, ph, key: view_problem(a, ph, key=key, spp=4, max_depth=6,
+                                                      gather_radius=(GATHER,), k=96))
+    photons = trace(arrays["train"], jax.random.key(1))
+    fresh = trace(arrays["train"], jax.random.key(2))
+    probs = {k: problem(a, photons, jax.random.key(3)) for k, a in arrays.items()}
+    probs_fresh = {k: problem(a, fresh, jax.random.key(4)) for k, a in arrays.items()}
+    weights = {k: emitter_free_weights(probs[k], emitted[k]) for k in views}
+    weights_fresh = {k: emitter_free_weights(probs_fresh[k], emitted[k]) for k in views}
+    return {"views": views, "arrays": arrays, "refs": refs, "photons": photons, "probs": probs,
+            "probs_fresh": probs_fresh, "weights": weights, "weights_fresh": weights_fresh}
+
+
+def test_fit_reduces_mse_on_cornell_box_and_held_out(box):
+    """LM fit of a global radius on the training view from Mitsuba 0.6's heuristic (5 % of the
+    bounding-sphere radius), pixels that see the emitter left out: training MSE drops; on the
+    held-out view and on a fresh photon set the fitted radius beats the heuristic one by >= 10 %
+    (numbers printed for the report)."""
+    diag = float(np.linalg.norm(np.ptp(np.asarray(box["arrays"]["train"].tri_p).reshape(-1, 3), 0)))
+    r0 = 0.05 * diag / 2
+    probs, refs, wts = box["probs"], box["refs"], box["weights"]
+    res = fit_radius([probs["train"]], [refs["train"]], model=model_for("global", 1, r0),
+                     max_steps=60, weights=[wts["train"]])
+    r = res.params()["radius"]
+    assert res.final_mse < res.initial_mse
+    assert np.isfinite(r) and 1.0 < r < GATHER
+    heur = model_for("global", 1, r0)
+    out = {"r0": r0, "r_fit": r, "train": (res.initial_mse, res.final_mse)}
+    for name, split, ps, w in (
+        ("held_out_view", "held_out", probs, wts),
+        ("fresh_photons", "train", box["probs_fresh"], box["weights_fresh"]),
+        ("fresh_photons_held_out_view", "held_out", box["probs_fresh"], box["weights_fresh"]),
+    ):
+        p, rf, ww = [ps[split]], [refs[split]], [w[split]]
+        out[name] = (mse(p, rf, heur, "gaussian", 4.0, ww), mse(p, rf, res.model, "gaussian", 4.0, ww))
+        assert out[name][1] <= 0.9 * out[name][0], (name, out)
+    print(json.dumps(out))
+
+
+def test_bfgs_agrees_with_lm(box):
+    p, ref, w = [box["probs"]["train"]], [box["refs"]["train"]], [box["weights"]["train"]]
+    lm = fit_radius(p, ref, model=model_for("global", 1, 30.0), solver="lm", weights=w)
+    bfgs = fit_radius(p, ref, model=model_for("global", 1, 30.0), solver="bfgs", weights=w)
+    assert bfgs.params()["radius"] == pytest.approx(lm.params()["radius"], rel=0.05)
+    assert bfgs.final_mse == pytest.approx(lm.final_mse, rel=0.02)
+
+
+def test_cache_agrees_with_direct_gathers(box):
+    """Cache (depth 6, 3 levels) vs per-view gathers with the same kernel and radius, both views
+    from one cache (emitter pixels left out): the images differ by less than 15 % RMS of the mean
+    pixel (both carry photon noise, of different patterns), means agree within 3 %, and the
+    cache's MSE against the path-traced reference is at most 1.3x the direct gathers'."""
+    r = 30.0
+    ph = box["photons"]
+    cache = jax.jit(lambda ph: build_cache(ph, ph.valid, radius=r, depth=6, num_levels=3,
+                                           capacity=12000, k=96))(ph)
+    assert not any(bool(lv.overflow) for lv in cache.levels)
+    view = jax.jit(lambda a, c, key: cached_view(a, c, key=key, spp=4, max_depth=6))
+    stats = {}
+    for name in ("train", "held_out"):
+        img_c = np.asarray(view(box["arrays"][name], cache, jax.random.key(3)))
+        img_d = np.asarray(problem_image(box["probs"][name], GlobalRadius(jnp.log(r)), "gaussian",
+                                         4.0))
+        m = box["weights"][name] > 0
+        ref = box["refs"][name]
+        rel = float(np.sqrt(np.mean((img_c - img_d)[m] ** 2)) / np.mean(img_d[m]))
+        mse_c = float(np.mean((img_c - ref)[m] ** 2))
+        mse_d = float(np.mean((img_d - ref)[m] ** 2))
+        stats[name] = {"rel_rms_diff": rel, "mse_cache": mse_c, "mse_direct": mse_d}
+        assert rel < 0.15, stats
+        assert img_c[m].mean() == pytest.approx(img_d[m].mean(), rel=0.03), stats
+        assert mse_c <= 1.3 * mse_d, stats
+    print(json.dumps(stats))
+    # a point on the back of a lit wall finds no voxel: no leak through it
+    x = jnp.asarray([[278.0, 273.0, 559.2]])
+    E_front, lvl_front = lookup(cache, x, jnp.asarray([[0.0, 0.0, -1.0]]))
+    E_back, lvl_back = lookup(cache, x, jnp.asarray([[0.0, 0.0, 1.0]]))
+    assert float(E_front.sum()) > 0 and int(lvl_front[0]) == 0
+    assert float(E_back.sum()) == 0 and int(lvl_back[0]) == len(cache.levels)
+    assert [int(o) for o in orientation(jnp.eye(3) * -1)] == [1, 3, 5]
+
+
+def test_cone_integrator_renders_close_to_path_tracer(box, tmp_path):
+    """``integrator: cone`` (heuristic radius, then a fit result file) through ``render``: finite,
+    mean within 5 % of the path-traced reference away from the light."""
+    scene = box["views"]["train"]
+    ref = box["refs"]["train"]
+    res = fit_radius([box["probs"]["train"]], [ref], model=model_for("global", 1, 24.0),
+                     weights=[box["weights"]["train"]])
+    fit_file = tmp_path / "fit.json"
+    fit_file.write_text(json.dumps(res.to_json()))
+    for params in ((("num_photons", N_PHOTONS),),
+                   (("num_photons", N_PHOTONS), ("radius_file", str(fit_file)))):
+        s = scene.replace(integrator=IntegratorSettings(type="cone", max_depth=6, spp_per_pass=2,
+                                                        params=params))
+        out = render(s, spp=4, progress=False)
+        img = out.image
+        assert np.all(np.isfinite(img)) and out.stats["nonfinite_samples"] == 0
+        m = ref.sum(-1) < 5.0
+        assert img[m].mean() == pytest.approx(ref[m].mean(), rel=0.05), params
