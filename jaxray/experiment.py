@@ -174,7 +174,7 @@ def _method_fields(cfg: ExperimentConfig, scene, m: Method, integrator: str | No
     }
 
 
-def _expand(cfg: ExperimentConfig, scene) -> tuple[list[tuple[Method, str | None]], list[dict]]:
+def _expand(cfg: ExperimentConfig, scene) -> tuple[list[Method], list[dict]]:
     """Methods with ``integrator: "*"`` become one method per registered integrator that no other
     method names and that accepts the scene (``registry.make`` succeeds with its defaults)."""
     from .integrators.registry import INTEGRATORS, make
@@ -188,7 +188,7 @@ def _expand(cfg: ExperimentConfig, scene) -> tuple[list[tuple[Method, str | None
     out, skipped = [], []
     for m in cfg.methods:
         if m.integrator != ALL_INTEGRATORS:
-            out.append((m, None))
+            out.append(m)
             continue
         for bad in m.exclude:  # configs may exclude integrators that are not registered yet
             if bad not in INTEGRATORS:
@@ -204,7 +204,7 @@ def _expand(cfg: ExperimentConfig, scene) -> tuple[list[tuple[Method, str | None
                 skipped.append({"method": m.name, "integrator": name, "reason": str(e)})
                 continue
             label = name if name not in names else f"{m.name}-{name}"
-            out.append((dataclasses.replace(m, name=label, integrator=name, exclude=()), name))
+            out.append(dataclasses.replace(m, name=label, integrator=name, exclude=()))
     return out, skipped
 
 
@@ -216,7 +216,7 @@ def plan(cfg: ExperimentConfig, scene, reference_key: str) -> tuple[list[Run], l
     skey = scene_key(scene)
     top_param_axes = [a for a in cfg.sweep if a.field.startswith("params.")]
     used_param_axes: set[str] = set()
-    for m, _ in methods:
+    for m in methods:
         if m.renderer == "mitsuba":
             if not mitsuba_available():
                 skipped.append({"method": m.name, "reason": "mitsuba is not importable"})
