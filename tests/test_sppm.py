@@ -1,0 +1,108 @@
+"""SPPM: the glass sphere's caustic converges towards a path-traced reference as passes grow, the
+radius shrinks by the alpha rule, and an interrupted render resumes to the same image."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import jaxray
+from jaxray.integrators.sppm import SPPMIntegrator
+from jaxray.metrics import relmse
+from jaxray.scene.arrays import scene_arrays
+from jaxray.scene.description import IntegratorSettings
+from jaxray.scene.loading import load_scene
+
+from .helpers import sphere_cavity
+
+
+def _sppm(scene, **params):
+    settings = IntegratorSettings(
+        type="sppm", max_depth=8, rr_depth=1, spp_per_pass=1, params=tuple(sorted(params.items()))
+    )
+    return scene.replace(integrator=settings)
+
+
+@pytest.fixture(scope="module")
+def caustic_scene():
+    scene = load_scene("configs/scenes/caustic-sphere.yaml")
+    return scene.replace(camera=dataclasses.replace(scene.camera, width=16, height=16))
+
+
+def test_caustic_converges_towards_path_traced_reference(caustic_scene):
+    ref = jaxray.render(
+        caustic_scene, spp=2048, seed=11, integrator="path", spp_per_pass=256, progress=False
+    ).image
+    errors = {}
+
+    def record(i, image, stats):
+        errors[i + 1] = relmse(image, ref)
+
+    scene = _sppm(caustic_scene, photons_per_pass=16_384, initial_radius=0.02)
+    result = jaxray.render(scene, spp=32, seed=3, progress=False, callback=record)
+    e = [errors[k] for k in (1, 4, 32)]
+    assert e[0] > e[1] > e[2], errors
+    assert e[2] < 0.5 * e[0], errors
+    assert result.stats["overflow_passes"] == 0 and result.stats["nonfinite_samples"] == 0
+    # The radii shrank from their start by the alpha rule, never grew.
+    r0 = 0.02 * np.linalg.norm(np.ptp(caustic_scene.triangles()[0], axis=0))
+    assert result.stats["radius_max"] <= r0 * (1 + 1e-5)
+    assert result.stats["radius_mean"] < 0.9 * r0
+    # The caustic under the sphere is brighter than the lit floor around it, in both images.
+    img = result.image.mean(-1)
+    assert img.max() > 2.0 * np.median(img) and ref.mean(-1).max() > 2.0 * np.median(img)
+
+
+def test_radius_update_follows_alpha_rule():
+    # One pass from N = 0 with M > 0 photons: N' = alpha M and r'^2 = r0^2 (alpha M) / M.
+    scene = sphere_cavity(albedo=0.5, emission=None, point_intensity=1.0, width=4, height=4)
+    arr, _ = scene_arrays(scene)
+    sppm = SPPMIntegrator(photons_per_pass=2048, initial_radius=0.05, alpha=0.6)
+    state = sppm.init_state(arr)
+    step = jax.jit(lambda a, k, s: sppm.render_pass(a, k, 1, s))
+    _, bad, s1 = step(arr, jax.random.key(0), state)
+    n, r, r0 = np.asarray(s1["n"]), np.asarray(s1["radius"]), np.asarray(state["radius"])
+    assert int(bad) == 0 and (n > 0).all()
+    np.testing.assert_allclose((r / r0) ** 2, 0.6, rtol=1e-5)
+    np.testing.assert_allclose(n / 0.6, np.round(n / 0.6), atol=1e-3)
+    # Second pass: r''^2 / r'^2 = (N' + alpha M) / (N' + M), in (alpha, 1).
+    _, _, s2 = step(arr, jax.random.key(1), s1)
+    ratio = (np.asarray(s2["radius"]) / r) ** 2
+    m = (np.asarray(s2["n"]) - n) / 0.6
+    np.testing.assert_allclose(ratio, (n + 0.6 * m) / (n + m), rtol=1e-4)
+    assert ((ratio > 0.6) & (ratio < 1)).all()
+
+
+def test_interrupted_sppm_render_resumes_exactly(tmp_path):
+    scene = _sppm(
+        sphere_cavity(albedo=0.5, emission=None, point_intensity=1.0, width=6, height=6),
+        photons_per_pass=1024,
+        initial_radius=0.1,
+    )
+    full = jaxray.render(scene, spp=4, seed=5, progress=False)
+    ckpt = tmp_path / "sppm.ckpt.npz"
+
+    class Stop(Exception):
+        pass
+
+    def stop(i, image, stats):
+        if i == 1:
+            raise Stop
+
+    with pytest.raises(Stop):
+        jaxray.render(
+            scene,
+            spp=4,
+            seed=5,
+            progress=False,
+            checkpoint=ckpt,
+            checkpoint_every_s=0.0,
+            callback=stop,
+        )
+    with np.load(ckpt) as z:
+        assert int(z["passes"]) == 2 and any(k.startswith("state_") for k in z.files)
+    resumed = jaxray.render(scene, spp=4, seed=5, progress=False, checkpoint=ckpt)
+    assert resumed.stats["resumed_from_pass"] == 2
+    np.testing.assert_allclose(resumed.image, full.image, rtol=1e-5, atol=1e-7)
+    assert resumed.stats["photons_stored"] == full.stats["photons_stored"]
