@@ -25,6 +25,14 @@ What XLA:CPU taught us (profiled with ``jax.profiler``; see ``experiments/bench_
   chain), hence unrolled leaf tests; products are rounded explicitly (see ``geometry.triangle``) so
   the test is bit-identical in every program (BVH == brute-force oracle, ties included).
 
+Wide nodes (``BVH.width`` 4 or 8, rows from ``bvh.collapse_wide``) replace the node phase by one
+that tests all children's boxes, sorts the hits by entry distance (sorting network) and pushes
+the rest farthest first. Measured on the bunny (one thread, CPU time, same run): bvh4 0.7-0.85x and
+bvh8 ~0.4x the binary BVH's rays/s. The loop's iteration count is set by the leaf phase (at most
+``K`` leaf visits per step, and a wide tree has the same leaves), so fewer node visits do not
+shorten it, while every node phase costs more per lane. They are kept as structures for the
+study and for accelerators, where the trade may differ.
+
 Shapes are static; the number of active rays is dynamic. Never differentiate through this
 (integer ``while_loop`` code): inputs pass through ``stop_gradient``.
 """
@@ -279,11 +287,59 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         ln = ln._replace(stack=stack, sp=ln.sp + push, cur=jnp.where(is_inner & ~none, nxt, ln.cur))
         return _pop(ln, none)
 
+    W = getattr(bvh, "width", 2)
+
+    def wide_node_phase(ln: _Lanes):
+        # W children per row: test all W boxes as one elementwise chain per child, materialise
+        # the W entry distances (inf = miss) by one scatter, then order the hits by a sorting
+        # network: go to the nearest, push the others farthest first (so the nearest pops next)
+        is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
+        nidx = jnp.where(is_inner, ln.cur, 0)
+        rec = nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 8W)
+        refs = lax.bitcast_convert_type(rec[:, 6 * W : 7 * W], idt)
+        scale = far_scale(nodes.dtype)
+        keys = []
+        for j in range(W):
+            lo = [rec[:, c * W + j] for c in range(3)]
+            hi = [rec[:, (3 + c) * W + j] for c in range(3)]
+            hit, tn = intersect_aabb_soa(ln.o, ln.inv_d, lo, hi, ln.tbest, scale)
+            keys.append(jnp.where(hit & is_inner, tn, jnp.inf))
+        keys = jnp.zeros((P + 1, W), dt).at[lane_ix].set(jnp.stack(keys, -1))[:P]
+        ks = [keys[:, j] for j in range(W)]
+        rs = [refs[:, j] for j in range(W)]
+        for a, b in _SORT_NETWORKS[W]:
+            swap = ks[b] < ks[a]
+            ks[a], ks[b] = jnp.where(swap, ks[b], ks[a]), jnp.where(swap, ks[a], ks[b])
+            rs[a], rs[b] = jnp.where(swap, rs[b], rs[a]), jnp.where(swap, rs[a], rs[b])
+        n_hit = sum((k < jnp.inf).astype(jnp.int32) for k in ks)
+        # push sorted children n_hit-1 .. 1 at sp, sp+1, ... (entry i holds child n_hit-1-i) in
+        # one scatter; entries past n_hit-1 go to the out-of-range column S and are dropped
+        push, col = [], []
+        for i in range(W - 1):
+            child = rs[W - 1]
+            for j in range(W - 2, 0, -1):
+                child = jnp.where(n_hit - 1 - i == j, rs[j], child)
+            push.append(child)
+            col.append(jnp.where(is_inner & (i < n_hit - 1), ln.sp + i, S))
+        stack = ln.stack.at[lane_ix[:, None], jnp.stack(col, -1)].set(
+            jnp.stack(push, -1), mode="drop"
+        )
+        pushed = jnp.where(is_inner, jnp.maximum(n_hit - 1, 0), 0)
+        none = is_inner & (n_hit == 0)
+        ln = ln._replace(
+            stack=stack,
+            sp=ln.sp + pushed,
+            cur=jnp.where(is_inner & ~none, rs[0], ln.cur),
+        )
+        return _pop(ln, none)
+
+    inner_phase = node_phase if W == 2 else wide_node_phase
+
     def step(st: _State):
         st = st._replace(lanes=leaf_phase(st.lanes))
         st = refill(st)
         for _ in range(bvh.node_steps):
-            st = st._replace(lanes=node_phase(st.lanes))
+            st = st._replace(lanes=inner_phase(st.lanes))
         return st
 
     def body(st):
@@ -316,6 +372,14 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
     st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), jnp.int32(0), *out0))
     out = st.out_t if any_hit else _finish(tris, o_all, d_all, st.out_t, st.out_prim, st.out_uv)
     return (out, st.iters) if with_count else out
+
+
+#: Optimal sorting networks (compare-exchange pairs) for the wide node's children.
+_SORT_NETWORKS = {
+    4: [(0, 1), (2, 3), (0, 2), (1, 3), (1, 2)],
+    8: [(0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7), (0, 1), (2, 3),
+        (4, 5), (6, 7), (2, 4), (3, 5), (1, 4), (3, 6), (1, 2), (3, 4), (5, 6)],
+}
 
 
 def _finish(tris, o, d, t, prim, row):

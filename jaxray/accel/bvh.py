@@ -278,7 +278,71 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         "leaf_bits": leaf_bits,
         "stack_size": stack,
         "stats": stats,
+        # the binary tree in build order (node 0 = root), for collapsing into wide nodes
+        "tree": {"left": left, "start": start, "count": count, "lo": nlo, "hi": nhi},
     }
+
+
+def collapse_wide(tree: dict, width: int, leaf_bits: int, dtype):
+    """Collapse the binary tree into ``width``-ary nodes (4 or 8): every wide node takes the
+    binary nodes ``log2(width)`` levels below a binary node as its children (a leaf child stays a
+    leaf; slots it leaves empty get an empty box and the sentinel), as in Embree's BVH4 built from
+    a binary SAH tree.
+
+    Row layout (``8 * width`` floats): ``lo_x[w], lo_y[w], lo_z[w], hi_x[w], hi_y[w], hi_z[w]``
+    then the ``width`` child references bit-cast, then padding. References as in the binary
+    layout: ``>= 0`` wide node, ``< 0`` leaf ``~(start << leaf_bits | count - 1)``, ``n_rows``
+    empty. Returns ``(nodes, stack_size, stats)``.
+    """
+    levels = int(np.log2(width)) if width > 0 else 0
+    if width not in (4, 8):
+        raise ValueError(f"build_accel: width must be 2, 4 or 8, got {width}")
+    left, start, count = tree["left"], tree["start"], tree["count"]
+    lo, hi = tree["lo"], tree["hi"]
+    EMPTY = -1
+    roots = [np.array([0])]
+    slot_rows = []  # per wide level: (k, width) binary node ids of the children (EMPTY = none)
+    while len(roots[-1]):
+        r = roots[-1]
+        slots = r[:, None]
+        if len(r) == 1 and left[0] < 0 and len(roots) == 1:  # root is a leaf: one leaf child
+            slots = np.concatenate([slots, np.full((1, width - 1), EMPTY)], axis=1)
+        else:
+            for _ in range(levels):
+                inner = (slots >= 0) & (left[np.maximum(slots, 0)] >= 0)
+                a = np.where(inner, left[np.maximum(slots, 0)], slots)
+                b = np.where(inner, left[np.maximum(slots, 0)] + 1, EMPTY)
+                slots = np.stack([a, b], axis=2).reshape(len(r), -1)
+        slot_rows.append(slots)
+        nxt = slots[(slots >= 0) & (left[np.maximum(slots, 0)] >= 0)]
+        roots.append(nxt)
+    slots = np.concatenate(slot_rows)  # wide node w (BFS order) -> its children
+    n_wide = len(slots)
+    n_rows = _capacity(n_wide, 64)
+    wide_id = np.full(len(left), -1, np.int64)
+    wide_id[np.concatenate(roots[:-1])] = np.arange(n_wide)
+    c = np.maximum(slots, 0)
+    is_empty = (slots < 0) | (count[c] == 0)
+    is_inner = ~is_empty & (left[c] >= 0)
+    leaf_ref = ~((start[c] << leaf_bits) | np.maximum(count[c] - 1, 0))
+    refs = np.where(is_empty, n_rows, np.where(is_inner, wide_id[c], leaf_ref))
+    box_lo = np.where(is_empty[..., None], np.inf, lo[c])  # (n_wide, width, 3)
+    box_hi = np.where(is_empty[..., None], -np.inf, hi[c])
+    idt = _int_for(dtype)
+    nodes = np.zeros((n_rows, 8 * width), dtype)
+    nodes[:, : 3 * width] = np.inf
+    nodes[:, 3 * width : 6 * width] = -np.inf
+    nodes[:, 6 * width : 7 * width] = np.full(width, n_rows, idt).view(dtype)
+    nodes[:n_wide, : 3 * width] = box_lo.transpose(0, 2, 1).reshape(n_wide, -1)
+    nodes[:n_wide, 3 * width : 6 * width] = box_hi.transpose(0, 2, 1).reshape(n_wide, -1)
+    nodes[:n_wide, 6 * width : 7 * width] = refs.astype(idt).view(dtype)
+    # stack bound: every wide level pushes at most width - 1 entries
+    depth = len(slot_rows)
+    stack = max(16, -(-(depth * (width - 1) + 2) // 8) * 8)
+    n_children = (~is_empty).sum(axis=1)
+    stats = {"n_wide_nodes": int(n_wide), "wide_depth": int(depth),
+             "mean_children": float(n_children.mean()) if n_wide else 0.0}
+    return nodes, stack, stats
 
 
 class BuildStats(dict):
@@ -318,6 +382,8 @@ class BVH(AbstractAccel):
     leaf_lanes: int = eqx.field(static=True)
     node_steps: int = eqx.field(static=True)
     stats: BuildStats = eqx.field(static=True)
+    #: children per node: 2 (binary rows of 16 floats) or 4 / 8 (``collapse_wide`` rows)
+    width: int = eqx.field(static=True, default=2)
 
     @property
     def nbytes(self) -> int:
@@ -335,22 +401,32 @@ class BVH(AbstractAccel):
 
 
 def build_bvh(
-    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=2
+    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=2,
+    width=2,
 ) -> BVH:
-    """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options."""
+    """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options.
+    ``width`` 4 or 8 collapses the binary SAH tree into wide nodes (``collapse_wide``), whose
+    child boxes are tested together in one node visit."""
     arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins)
     stats = dict(arrs["stats"])
-    stats["nbytes"] = int(arrs["nodes"].nbytes + arrs["tris"].nbytes)
+    nodes, stack = arrs["nodes"], arrs["stack_size"]
+    if width != 2:
+        t0 = time.perf_counter()
+        nodes, stack, wide = collapse_wide(arrs["tree"], width, arrs["leaf_bits"], nodes.dtype)
+        stats.update(wide, kind=f"bvh{width}")
+        stats["build_time_s"] += time.perf_counter() - t0
+    stats["nbytes"] = int(nodes.nbytes + arrs["tris"].nbytes)
     stats["bytes_per_triangle"] = stats["nbytes"] / max(stats["n_triangles"], 1)
     return BVH(
-        nodes=jnp.asarray(arrs["nodes"]),
+        nodes=jnp.asarray(nodes),
         tris=jnp.asarray(arrs["tris"]),
         leaf_size=int(leaf_size),
         leaf_bits=int(arrs["leaf_bits"]),
-        stack_size=int(arrs["stack_size"]),
+        stack_size=int(stack),
         lanes=int(lanes),
         steps=int(steps),
         leaf_lanes=int(leaf_lanes),
         node_steps=int(node_steps),
         stats=BuildStats(stats),
+        width=int(width),
     )
