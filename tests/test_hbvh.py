@@ -262,11 +262,12 @@ def test_cost_model_is_the_optimum(small, costs):
     lanes = s["cost_model"] == "lanes"
     _, modes, *_ = _rows(acc)
     assert _direct_cost(acc, modes, bc, sc, tc, lanes) == pytest.approx(s["sah_cost"], rel=1e-9)
-    box_only = np.zeros_like(modes)
-    assert _direct_cost(acc, box_only, bc, sc, tc, lanes) == pytest.approx(
-        s["bvh_sah_cost"], rel=1e-9
-    )
-    assert s["sah_cost"] <= s["bvh_sah_cost"]
+    box_only = np.zeros_like(modes)  # the plain BVH: boxes only, at box_cost
+    assert _direct_cost(acc, box_only, bc, sc, tc) == pytest.approx(s["bvh_sah_cost"], rel=1e-9)
+    if not lanes:  # the BVH's assignment is one the DP could pick
+        assert s["sah_cost"] <= s["bvh_sah_cost"]
+    else:  # every test pays for both volumes: more than the BVH unless spheres cull a lot
+        assert s["sah_cost"] <= _direct_cost(acc, box_only, bc, sc, tc, lanes)
     rng = np.random.default_rng(0)
     refs = _rows(acc)[0]
     empty = refs == _rows(acc)[-1]

@@ -33,8 +33,8 @@ Build (host):
    (an inner node's visit tests both children's volumes). It is solved exactly bottom-up over the
    tree levels for every ``m``; the modes are then read off top-down (the root's box is not tested:
    traversal starts inside it). ``stats["sah_cost"]`` is ``f(root)``; ``stats["bvh_sah_cost"]``
-   the same model with every node restricted to its box (the plain BVH; with the default costs it
-   equals the BVH's own ``sah_cost``: 0.5 per box test = 1 per inner-node visit).
+   the same model for the plain BVH (every node its box, tested at ``box_cost``; with the default
+   costs it equals the BVH's own ``sah_cost``: 0.5 per box test = 1 per inner-node visit).
 
 With ``cost_model="lanes"`` every mode costs ``box_cost + sphere_cost`` (a SIMD lane evaluates
 both volumes whatever the mode, see below), so each node takes its tightest volume (ties go to "both": the box-sphere intersection is never
@@ -289,8 +289,10 @@ def build_hbvh_arrays(
         C = np.full(3, box_cost + sphere_cost, np.float64)
     child = np.where(inner, refs, -1)
     modes, cost = _choose_modes(levels, child, empty, leaf_count, P, C, tri_cost, np.ones(3, bool))
+    # the plain BVH tests boxes only, at box_cost (in either model)
+    c_bvh = np.array([box_cost, box_cost, box_cost], np.float64)
     _, bvh_cost = _choose_modes(
-        levels, child, empty, leaf_count, P, C, tri_cost, np.array([True, False, False])
+        levels, child, empty, leaf_count, P, c_bvh, tri_cost, np.array([True, False, False])
     )
 
     # tightness and hierarchy cost (thesis), chosen volumes vs boxes only

@@ -1,0 +1,80 @@
+# Acceleration-structures study (experiments/structures.py; docs/structures.md).
+#
+#   python experiments/structures.py --out results/structures           # this config, minutes
+#   python experiments/structures.py --out results/structures --full    # the big sweep (`full:`)
+#
+# Meshes come from the data folder (jaxray.data: $JAXRAY_DATA or ../shared/data); a missing file
+# is skipped and named in the output. `subdivided:` entries are REAL meshes refined by 1-to-4
+# midpoint subdivision (trimesh.remesh.subdivide) until they reach `target_triangles`: more
+# triangles, same shape (flat-faced: each original triangle becomes 4^k coplanar ones).
+description: build time, memory, traversal throughput, render time and oracle agreement per structure
+meshes:
+  - {name: bunny-lowres, file: stanford/bunny_npm_lowres.ply}
+  - {name: bunny, file: stanford/bunny_bun_zipper.ply}
+subdivided:
+  - {base: bunny-lowres, target_triangles: 50000}
+# every registered kind (jaxray.accel.ACCEL_KINDS), or a list of names
+accels: all
+# build options per kind, e.g. {bvh: {leaf_size: 4}, hbvh: {sphere: tight, cost_model: lanes}}
+accel_options: {}
+# extra rows: a name, the kind it builds, and its options (variants of one structure)
+variants:
+  - {name: hbvh-lanes, kind: hbvh, options: {cost_model: lanes}}
+  - {name: hbvh-box-spheres, kind: hbvh, options: {sphere: box}}
+brute_max_triangles: 4096
+rays:
+  coherent_width: 128        # pinhole camera rays, width^2, fitted to the mesh
+  incoherent: 16384          # random origins in the bounding sphere, random directions
+  oracle: 512                # rays of each set checked against the brute-force oracle
+  oracle_max_triangles: 2000000
+  reps: 2                    # timed repetitions (best kept; the first call compiles)
+  seed: 0
+render:                      # Cornell box with the model standing inside (blocks removed)
+  width: 32
+  height: 32
+  spp: 4
+  spp_per_pass: 4
+  max_depth: 4
+  model_height_mm: 230
+adaptive:                    # quadtree adaptive sampling vs uniform on the Cornell box
+  width: 32
+  height: 32
+  threshold: 0.004
+  spp_max: 64
+  spp_per_pass: 8
+  min_spp: 16
+  max_tile: 16
+  min_tile: 2
+  reference_spp: 1024
+  max_depth: 6
+peers: [mitsuba]             # reference columns on the same rays (skipped if not installed)
+full:
+  meshes:
+    - {name: bunny, file: stanford/bunny_bun_zipper.ply}
+    - {name: dragon, file: stanford/dragon_vrip_res3.ply}
+    - {name: buddha, file: stanford/happy_vrip_res3.ply}
+    - {name: armadillo, file: stanford/armadillo_meshlab_100k.ply}
+    - {name: lucy, file: stanford/lucy_meshlab_100k.ply}
+  subdivided:
+    - {base: bunny, target_triangles: 1000000}
+    - {base: armadillo, target_triangles: 4000000}
+    - {base: lucy, target_triangles: 10000000}
+  rays:
+    coherent_width: 512
+    incoherent: 262144
+    oracle: 2048
+    oracle_max_triangles: 2000000
+    reps: 3
+    seed: 0
+  render: {width: 128, height: 128, spp: 16, spp_per_pass: 4, max_depth: 6, model_height_mm: 230}
+  adaptive:
+    width: 128
+    height: 128
+    threshold: 0.002
+    spp_max: 256
+    spp_per_pass: 8
+    min_spp: 16
+    max_tile: 16
+    min_tile: 2
+    reference_spp: 4096
+    max_depth: 6

@@ -1,0 +1,718 @@
+"""Acceleration-structures study: every structure on every mesh, one command.
+
+    python experiments/structures.py --out results/structures [--config FILE] [--full]
+
+For each mesh of the config (Stanford models from the data folder, and real meshes subdivided to
+~50k in the default config, 1M/4M/10M with ``--full``) and each structure (``jaxray.accel``
+kinds and configured variants; brute force only up to ``brute_max_triangles``) one row:
+
+* build: time, ``nbytes`` and bytes/triangle, the structure's statistics (SAH cost, HBVH
+  tightness and hierarchy cost next to the plain BVH's, ...);
+* traversal: Mrays/s for coherent camera rays, incoherent rays and shadow rays (best of ``reps``,
+  compile reported apart), all host devices (``intersect_sharded``);
+* agreement with the brute-force oracle on a sample of every ray set (closest-hit face ids,
+  hit/miss, any-hit), exact or not;
+* render: time of a path-traced frame of the Cornell box with the model inside (compile apart).
+
+Mitsuba 3 (``peers: [mitsuba]``) adds reference rows on the same rays. A last part compares
+quadtree adaptive sampling (``jaxray.adaptive``) with uniform sampling on the Cornell box: samples
+saved, and relMSE against a high-spp reference at equal time and equal samples.
+
+Outputs under ``--out`` (every file written atomically): ``rows/<key>.json`` one per finished row,
+keyed by a hash of everything that determines it (rerunning skips finished rows: the study is
+resumable), ``structures.json`` / ``structures.csv`` (tidy, one row per mesh x structure),
+``adaptive.json``, and figures ``build_time.png`` / ``render_time.png`` (grouped bars per mesh,
+as the thesis's Figures 4.15 / 4.16), ``vs_triangles.png`` (build time, render time, Mrays/s and
+bytes/triangle against the triangle count, log axes). Timings on a loaded machine are noisy:
+compare ratios within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import pathlib
+import platform
+import sys
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import jax
+import jax.numpy as jnp
+import yaml
+
+import jaxray  # noqa: F401  (sets up host devices before JAX initialises)
+from jaxray._errors import ConfigError
+from jaxray.accel import (
+    ACCEL_KINDS,
+    build_accel,
+    intersect_brute,
+    intersect_sharded,
+    occluded_brute,
+    occluded_sharded,
+)
+from jaxray.adaptive import render_adaptive
+from jaxray.data import data_path
+from jaxray.io import atomic_path, write_json
+from jaxray.metrics import relmse
+from jaxray.render import render
+from jaxray.scene.arrays import scene_arrays
+from jaxray.scene.builtin import builtin_scene
+from jaxray.scene.description import Material, Shape
+
+DEFAULT_CONFIG = ROOT / "configs" / "experiments" / "structures.yaml"
+#: Bump when a row's meaning changes (it is part of every row key).
+ROW_VERSION = 1
+
+_TOP = ("description", "meshes", "subdivided", "accels", "accel_options", "variants",
+        "brute_max_triangles", "rays", "render", "adaptive", "peers", "full")  # fmt: skip
+_RAYS = ("coherent_width", "incoherent", "oracle", "oracle_max_triangles", "reps", "seed")
+_RENDER = ("width", "height", "spp", "spp_per_pass", "max_depth", "model_height_mm")
+_ADAPTIVE = ("width", "height", "threshold", "spp_max", "spp_per_pass", "min_spp", "max_tile",
+             "min_tile", "reference_spp", "max_depth")  # fmt: skip
+PEERS = ("mitsuba",)
+
+
+# ----------------------------------------------------------------------------------- config
+def _need(cond, path, field, expected):
+    if not cond:
+        raise ConfigError(f"{path}: {field}: expected {expected}")
+
+
+def _check_block(cfg, name, keys, path, numeric=True):
+    blk = cfg.get(name)
+    _need(isinstance(blk, dict), path, name, f"a mapping with keys {', '.join(keys)}")
+    for k in keys:
+        _need(k in blk, path, f"{name}.{k}", "a value (missing)")
+        if numeric:
+            v = blk[k]
+            _need(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0,
+                path,
+                f"{name}.{k}",
+                f"a non-negative number, got {v!r}",
+            )
+    extra = set(blk) - set(keys)
+    _need(not extra, path, name, f"only the keys {', '.join(keys)}; unknown: {sorted(extra)}")
+
+
+def load_config(path: pathlib.Path, full: bool) -> dict:
+    try:
+        cfg = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file does not exist") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: malformed YAML: {e}") from None
+    _need(isinstance(cfg, dict), path, "<top>", "a mapping")
+    unknown = set(cfg) - set(_TOP)
+    _need(
+        not unknown, path, "<top>", f"only the keys {', '.join(_TOP)}; unknown: {sorted(unknown)}"
+    )
+    if full:
+        over = cfg.get("full") or {}
+        _need(isinstance(over, dict), path, "full", "a mapping of top-level keys to replace")
+        bad = set(over) - (set(_TOP) - {"full"})
+        _need(not bad, path, "full", f"top-level keys only; unknown: {sorted(bad)}")
+        cfg = {**cfg, **copy.deepcopy(over)}
+    cfg.pop("full", None)
+    for i, m in enumerate(cfg.get("meshes") or []):
+        _need(
+            isinstance(m, dict) and set(m) == {"name", "file"},
+            path,
+            f"meshes[{i}]",
+            "{name: ..., file: <path in the data folder>}",
+        )
+    names = [m["name"] for m in cfg.get("meshes") or []]
+    _need(len(set(names)) == len(names), path, "meshes", f"unique names, got {names}")
+    for i, s in enumerate(cfg.get("subdivided") or []):
+        _need(
+            isinstance(s, dict) and set(s) == {"base", "target_triangles"},
+            path,
+            f"subdivided[{i}]",
+            "{base: <mesh name>, target_triangles: N}",
+        )
+        _need(
+            s["base"] in names, path, f"subdivided[{i}].base", f"one of {names}, got {s['base']!r}"
+        )
+        _need(
+            isinstance(s["target_triangles"], int) and s["target_triangles"] > 0,
+            path,
+            f"subdivided[{i}].target_triangles",
+            "a positive integer",
+        )
+    acc = cfg.get("accels", "all")
+    if acc == "all":
+        acc = list(ACCEL_KINDS)
+    _need(
+        isinstance(acc, list) and all(a in ACCEL_KINDS for a in acc),
+        path,
+        "accels",
+        f"'all' or a list of {list(ACCEL_KINDS)}, got {acc!r}",
+    )
+    cfg["accels"] = acc
+    opts = cfg.get("accel_options") or {}
+    _need(
+        isinstance(opts, dict)
+        and all(k in ACCEL_KINDS and isinstance(v, dict) for k, v in opts.items()),
+        path,
+        "accel_options",
+        f"a mapping from a kind in {list(ACCEL_KINDS)} to its build options",
+    )
+    cfg["accel_options"] = opts
+    variants = cfg.get("variants") or []
+    for i, v in enumerate(variants):
+        _need(
+            isinstance(v, dict)
+            and set(v) <= {"name", "kind", "options"}
+            and "name" in v
+            and v.get("kind") in ACCEL_KINDS,
+            path,
+            f"variants[{i}]",
+            f"{{name: ..., kind: <one of {list(ACCEL_KINDS)}>, options: {{...}}}}",
+        )
+    cfg["variants"] = variants
+    _need(
+        isinstance(cfg.get("brute_max_triangles"), int), path, "brute_max_triangles", "an integer"
+    )
+    _check_block(cfg, "rays", _RAYS, path)
+    _check_block(cfg, "render", _RENDER, path)
+    _check_block(cfg, "adaptive", _ADAPTIVE, path)
+    peers = cfg.get("peers") or []
+    _need(
+        isinstance(peers, list) and set(peers) <= set(PEERS),
+        path,
+        "peers",
+        f"a list of {list(PEERS)}",
+    )
+    cfg["peers"] = peers
+    return cfg
+
+
+def row_key(*parts) -> str:
+    blob = json.dumps([ROW_VERSION, *parts], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------- meshes
+def load_meshes(cfg) -> tuple[list[dict], list[str]]:
+    import trimesh
+
+    meshes, notes, base = [], [], {}
+    for m in cfg["meshes"]:
+        p = data_path(*pathlib.PurePosixPath(m["file"]).parts)
+        if not p.is_file():
+            notes.append(f"mesh {m['name']}: {p} not found, skipped")
+            continue
+        tm = trimesh.load(p, process=False, force="mesh")
+        V, F = np.asarray(tm.vertices, np.float32), np.asarray(tm.faces, np.int64)
+        base[m["name"]] = (V, F, str(m["file"]))
+        meshes.append(
+            {"name": m["name"], "source": str(m["file"]), "subdivisions": 0, "V": V, "F": F}
+        )
+    for s in cfg.get("subdivided") or []:
+        if s["base"] not in base:
+            notes.append(f"subdivided {s['base']}: base mesh missing, skipped")
+            continue
+        V, F, src = base[s["base"]]
+        k = max(0, math.ceil(math.log(s["target_triangles"] / len(F), 4)))
+        Vs, Fs = V.astype(np.float64), F
+        for _ in range(k):
+            Vs, Fs = trimesh.remesh.subdivide(Vs, Fs)
+        meshes.append(
+            {
+                "name": f"{s['base']}-sub{k}",
+                "source": src,
+                "subdivisions": k,
+                "note": f"{src} subdivided {k}x by 1-to-4 midpoint subdivision "
+                "(trimesh.remesh.subdivide): a real mesh, refined",
+                "V": np.asarray(Vs, np.float32),
+                "F": np.asarray(Fs, np.int64),
+            }
+        )
+    return meshes, notes
+
+
+def make_rays(V, width, n_incoherent, seed):
+    """Coherent pinhole rays fitted to the mesh, incoherent rays (origins in the bounding sphere,
+    uniform directions) and shadow rays from those origins to a point light above."""
+    rng = np.random.default_rng(seed)
+    lo, hi = V.min(0), V.max(0)
+    c = (lo + hi) / 2
+    r = float(np.linalg.norm(V - c, axis=1).max())
+    half = (hi - lo) / 2
+    dist = 3.0 * float(max(half[0], half[1]))
+    eye = c + np.array([0.0, 0.0, dist + half[2]])
+    px = (np.arange(width) + 0.5) / width * 2 - 1
+    ys, xs = np.meshgrid(-px, px, indexing="ij")
+    dc = np.stack([xs * half[0] * 1.02, ys * half[1] * 1.02, -np.full_like(xs, dist + half[2])], -1)
+    unit = lambda v: (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
+    coherent = (
+        np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32),
+        unit(dc.reshape(-1, 3)),
+    )
+    u = unit(rng.normal(size=(n_incoherent, 3)))
+    oi = (c + u * r * rng.random((n_incoherent, 1)) ** (1 / 3)).astype(np.float32)
+    incoherent = (oi, unit(rng.normal(size=(n_incoherent, 3))))
+    to_l = c + np.array([0.3 * r, 2.0 * r, 1.0 * r]) - oi
+    shadow = (oi, unit(to_l), (np.linalg.norm(to_l, axis=1) * (1 - 1e-4)).astype(np.float32))
+    return {"coherent": coherent, "incoherent": incoherent, "shadow": shadow}
+
+
+def _timed(fn, *args, reps):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    best = math.inf
+    for _ in range(max(1, reps)):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best, max(first - best, 0.0), out
+
+
+_F_INT = jax.jit(intersect_sharded)
+_F_OCC = jax.jit(occluded_sharded)
+
+
+def cornell_with(V, F, render_cfg, kind):
+    """The Cornell box (blocks removed) with the model scaled to ``model_height_mm`` standing on
+    the floor in the middle, seen at ``width x height``."""
+    sc = builtin_scene("cornell-box")
+    lo, hi = V.min(0).astype(np.float64), V.max(0).astype(np.float64)
+    s = render_cfg["model_height_mm"] / max(hi[1] - lo[1], 1e-12)
+    Vw = (V - (lo + hi) / 2) * s
+    Vw[:, 1] -= Vw[:, 1].min()
+    Vw += np.array([278.0, 0.0, 280.0])
+    shapes = tuple(x for x in sc.shapes if x.name not in ("cbox_smallbox", "cbox_largebox"))
+    model = Shape(
+        name="model", vertices=Vw.astype(np.float32), faces=F.astype(np.int32), material="model"
+    )
+    mats = dict(sc.materials, model=Material(reflectance=(0.8, 0.8, 0.8), two_sided=True))
+    cam = dataclasses.replace(
+        sc.camera, width=int(render_cfg["width"]), height=int(render_cfg["height"])
+    )
+    integ = dataclasses.replace(
+        sc.integrator,
+        max_depth=int(render_cfg["max_depth"]),
+        spp_per_pass=int(render_cfg["spp_per_pass"]),
+    )
+    return sc.replace(
+        shapes=shapes + (model,),
+        materials=mats,
+        camera=cam,
+        integrator=integ,
+        accel=kind,
+        source=f"<cornell box with a {len(F)}-triangle model>",
+    )
+
+
+def run_row(mesh, name, kind, options, cfg, rays, oracle_idx):
+    V, F = mesh["V"], mesh["F"]
+    rc = cfg["rays"]
+    row = {
+        "mesh": mesh["name"],
+        "structure": name,
+        "kind": kind,
+        "options": options,
+        "n_triangles": len(F),
+        "subdivisions": mesh["subdivisions"],
+        "source": mesh["source"],
+    }
+    build_accel(V[:64], F[F.max(1) < 64][:32], kind=kind, **options)  # warm the numpy paths
+    t0 = time.perf_counter()
+    acc = build_accel(V, F, kind=kind, **options)
+    row["build_s"] = time.perf_counter() - t0
+    row["nbytes"] = int(acc.nbytes)
+    row["bytes_per_triangle"] = acc.nbytes / max(len(F), 1)
+    st = dict(acc.stats)
+    for k in (
+        "sah_cost",
+        "bvh_sah_cost",
+        "tightness_mean",
+        "bvh_tightness_mean",
+        "hierarchy_cost",
+        "bvh_hierarchy_cost",
+        "mode_counts",
+        "n_nodes",
+        "n_inner",
+        "n_leaves",
+        "max_depth",
+    ):
+        if k in st:
+            row[k] = st[k]
+    check = len(F) <= rc["oracle_max_triangles"]
+    agree = {}
+    for set_name in ("coherent", "incoherent"):
+        o, d = rays[set_name]
+        t, comp, h = _timed(_F_INT, acc, jnp.asarray(o), jnp.asarray(d), reps=rc["reps"])
+        row[f"{set_name}_mrays_s"] = len(o) / t / 1e6
+        row[f"{set_name}_compile_s"] = comp
+        row[f"{set_name}_hit_fraction"] = float(np.mean(np.asarray(h.prim) >= 0))
+        if check:
+            sub = oracle_idx[set_name]
+            b = intersect_brute(V, F, o[sub], d[sub])
+            hp, bp = np.asarray(h.prim)[sub], np.asarray(b.prim)
+            agree[set_name] = {
+                "n": len(sub),
+                "prim_agree": float(np.mean(hp == bp)),
+                "hit_miss_agree": float(np.mean((hp >= 0) == (bp >= 0))),
+            }
+    o, d, tm = rays["shadow"]
+    t, comp, occ = _timed(
+        _F_OCC, acc, jnp.asarray(o), jnp.asarray(d), jnp.asarray(tm), reps=rc["reps"]
+    )
+    row["shadow_mrays_s"] = len(o) / t / 1e6
+    row["shadow_compile_s"] = comp
+    if check:
+        sub = oracle_idx["shadow"]
+        ob = np.asarray(occluded_brute(V, F, o[sub], d[sub], tm[sub]))
+        agree["shadow"] = {
+            "n": len(sub),
+            "occluded_agree": float(np.mean(np.asarray(occ)[sub] == ob)),
+        }
+        row["oracle_exact"] = all(
+            v.get("prim_agree", 1.0) == 1.0 and v.get("occluded_agree", 1.0) == 1.0
+            for v in agree.values()
+        )
+    else:
+        row["oracle_exact"] = None
+        agree["skipped"] = f"more than oracle_max_triangles={rc['oracle_max_triangles']}"
+    row["oracle"] = agree
+    # render: the Cornell box with the model inside, this structure over all its triangles
+    scene = cornell_with(V, F, cfg["render"], kind)
+    sv, sf = scene.triangles()
+    if kind == "brute" and len(sf) > cfg["brute_max_triangles"]:
+        row["render_s"] = None
+    else:
+        arrays, _ = scene_arrays(scene, accel=build_accel(sv, sf, kind=kind, **options))
+        res = render(scene, spp=int(cfg["render"]["spp"]), arrays=arrays, progress=False)
+        row["render_s"] = res.stats["time_s"]
+        row["render_compile_s"] = res.stats["compile_s"]
+        row["render_samples_per_s"] = res.stats["samples_per_s"]
+        row["render_nonfinite"] = res.stats["nonfinite_samples"]
+    del acc
+    return row
+
+
+def run_peer_row(mesh, cfg, rays, oracle_idx):
+    try:
+        import _mitsuba_peer as peer
+
+        peer.load()
+    except (ImportError, SystemExit, RuntimeError, OSError) as e:
+        return {
+            "mesh": mesh["name"],
+            "structure": "mitsuba",
+            "kind": "peer",
+            "skipped": f"mitsuba unavailable: {e}",
+        }
+    V, F = mesh["V"], mesh["F"]
+    scene, b1 = peer.build_scene(V, F)
+    scene, b2 = peer.build_scene(V, F)
+    row = {
+        "mesh": mesh["name"],
+        "structure": "mitsuba",
+        "kind": "peer",
+        "options": {},
+        "n_triangles": len(F),
+        "subdivisions": mesh["subdivisions"],
+        "source": mesh["source"],
+        "build_s": min(b1, b2),
+        "threads": peer.thread_count(),
+        "render_s": None,
+    }
+    reps = cfg["rays"]["reps"]
+    for set_name in ("coherent", "incoherent"):
+        o, d = rays[set_name]
+        t, _, _ = peer.time_intersect(scene, o, d, reps=reps)
+        row[f"{set_name}_mrays_s"] = len(o) / t / 1e6
+    o, d, tm = rays["shadow"]
+    t, _ = peer.time_occluded(scene, o, d, tm, reps=reps)
+    row["shadow_mrays_s"] = len(o) / t / 1e6
+    return row
+
+
+# ----------------------------------------------------------------------------------- adaptive
+def run_adaptive(cfg, out: pathlib.Path) -> dict:
+    ac = cfg["adaptive"]
+    sc = builtin_scene("cornell-box")
+    scene = sc.replace(
+        camera=dataclasses.replace(sc.camera, width=int(ac["width"]), height=int(ac["height"])),
+        integrator=dataclasses.replace(sc.integrator, max_depth=int(ac["max_depth"])),
+    )
+    ref_path = out / "cache" / f"adaptive-reference-{row_key('ref', ac)}.npy"
+    if ref_path.is_file():
+        ref = np.load(ref_path)
+    else:
+        ref = render(
+            scene, spp=int(ac["reference_spp"]), spp_per_pass=64, seed=12345, progress=False
+        ).image
+        with atomic_path(ref_path) as tmp, open(tmp, "wb") as f:
+            np.save(f, ref)
+    spp_max, spp_pass = int(ac["spp_max"]), int(ac["spp_per_pass"])
+    ad = render_adaptive(
+        scene,
+        threshold=float(ac["threshold"]),
+        spp_max=spp_max,
+        spp_per_pass=spp_pass,
+        min_spp=int(ac["min_spp"]),
+        max_tile=int(ac["max_tile"]),
+        min_tile=int(ac["min_tile"]),
+        seed=1,
+    )
+    curve = []
+    uni = render(
+        scene,
+        spp=spp_max,
+        spp_per_pass=spp_pass,
+        seed=1,
+        progress=False,
+        callback=lambda i, img, s: curve.append((s["time_s"], s["spp"], relmse(img, ref))),
+    )
+    t_ad = ad.stats["time_s"]
+    mean_spp = ad.stats["samples"] / (ad.spp.size)
+
+    def at(xs, ys, x):  # linear interpolation, clamped to the measured range
+        return float(np.interp(x, xs, ys))
+
+    ts, spps, errs = (np.array(c) for c in zip(*curve, strict=True))
+    return {
+        "scene": "cornell-box (builtin)",
+        "settings": ac,
+        "samples_saved": ad.stats["samples_saved"],
+        "samples": ad.stats["samples"],
+        "samples_uniform": ad.stats["samples_uniform"],
+        "mean_spp": mean_spp,
+        "passes": ad.stats["passes"],
+        "leaves": ad.stats["leaves"],
+        "leaves_converged": ad.stats["leaves_converged"],
+        "adaptive_time_s": t_ad,
+        "adaptive_compile_s": ad.stats["compile_s"],
+        "adaptive_relmse": relmse(ad.image, ref),
+        "uniform_time_s_full": float(uni.stats["time_s"]),
+        "uniform_relmse_full": relmse(uni.image, ref),
+        "uniform_relmse_equal_time": at(ts, errs, t_ad),
+        "uniform_relmse_equal_samples": at(spps, errs, mean_spp),
+        "equal_time_error_ratio": relmse(ad.image, ref) / max(at(ts, errs, t_ad), 1e-30),
+        "uniform_curve": [
+            {"time_s": float(t), "spp": int(s), "relmse": float(e)} for t, s, e in curve
+        ],
+        "note": "relMSE (eps 1e-2) against a reference_spp uniform render with another seed; "
+        "equal-time/equal-samples uniform errors interpolated on the uniform render's "
+        "per-pass curve (clamped to its range). Render times exclude compilation.",
+    }
+
+
+# ----------------------------------------------------------------------------------- outputs
+CSV_COLUMNS = ("mesh", "structure", "kind", "n_triangles", "subdivisions", "build_s", "nbytes",
+               "bytes_per_triangle", "sah_cost", "bvh_sah_cost", "tightness_mean",
+               "bvh_tightness_mean", "hierarchy_cost", "bvh_hierarchy_cost", "coherent_mrays_s",
+               "incoherent_mrays_s", "shadow_mrays_s", "render_s", "render_compile_s",
+               "oracle_exact", "skipped")  # fmt: skip
+
+
+def write_csv(path, rows):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r.get(k) for k in CSV_COLUMNS})
+    with atomic_path(path) as tmp:
+        tmp.write_text(buf.getvalue())
+
+
+def _savefig(fig, path):
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+
+
+def plot(rows, out: pathlib.Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in rows if "skipped" not in r]
+    meshes = list(dict.fromkeys(r["mesh"] for r in rows))
+    structs = list(dict.fromkeys(r["structure"] for r in rows))
+    get = {(r["mesh"], r["structure"]): r for r in rows}
+    n_tri = {r["mesh"]: r["n_triangles"] for r in rows}
+    for metric, fname, label in (
+        ("build_s", "build_time.png", "build time [s]"),
+        ("render_s", "render_time.png", "render time [s]"),
+    ):
+        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(meshes) * max(1, len(structs)) / 3), 4))
+        wdt = 0.8 / max(len(structs), 1)
+        for j, s in enumerate(structs):
+            vals = [get.get((m, s), {}).get(metric) for m in meshes]
+            xs = [i + j * wdt for i, v in enumerate(vals) if v is not None]
+            ax.bar(xs, [v for v in vals if v is not None], wdt, label=s)
+        ax.set_xticks([i + 0.4 - wdt / 2 for i in range(len(meshes))])
+        ax.set_xticklabels([f"{m}\n{n_tri[m]:,}" for m in meshes], fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7, ncol=2)
+        _savefig(fig, out / fname)
+        plt.close(fig)
+    panels = (
+        ("build_s", "build time [s]"),
+        ("render_s", "render time [s]"),
+        ("coherent_mrays_s", "coherent Mrays/s"),
+        ("incoherent_mrays_s", "incoherent Mrays/s"),
+        ("shadow_mrays_s", "shadow Mrays/s"),
+        ("bytes_per_triangle", "bytes / triangle"),
+    )
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8))
+    for ax, (metric, label) in zip(axes.ravel(), panels, strict=True):
+        for s in structs:
+            pts = sorted(
+                (r["n_triangles"], r[metric])
+                for r in rows
+                if r["structure"] == s and r.get(metric) is not None
+            )
+            if pts:
+                ax.plot(*zip(*pts, strict=True), "o-", label=s)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("triangles")
+        ax.set_ylabel(label)
+    axes[0, 0].legend(fontsize=7)
+    _savefig(fig, out / "vs_triangles.png")
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------------- main
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="results/structures", help="output folder")
+    ap.add_argument("--config", default=str(DEFAULT_CONFIG))
+    ap.add_argument("--full", action="store_true", help="apply the config's `full:` overrides")
+    ap.add_argument("--skip-adaptive", action="store_true")
+    args = ap.parse_args(argv)
+    cfg_path = pathlib.Path(args.config)
+    cfg = load_config(cfg_path, args.full)
+    out = pathlib.Path(args.out)
+    (out / "rows").mkdir(parents=True, exist_ok=True)
+    meshes, notes = load_meshes(cfg)
+    structures = [(k, k, cfg["accel_options"].get(k, {})) for k in cfg["accels"]]
+    structures += [(v["name"], v["kind"], v.get("options") or {}) for v in cfg["variants"]]
+    rows = []
+    rc = cfg["rays"]
+    for mesh in meshes:
+        V, F = mesh["V"], mesh["F"]
+        mesh_id = {
+            "name": mesh["name"],
+            "source": mesh["source"],
+            "sub": mesh["subdivisions"],
+            "n": len(F),
+            "digest": hashlib.sha256(F[: 1 << 16].tobytes()).hexdigest(),
+        }
+        rays = make_rays(V, int(rc["coherent_width"]), int(rc["incoherent"]), int(rc["seed"]))
+        rng = np.random.default_rng(int(rc["seed"]) + 1)
+        oracle_idx = {
+            k: rng.choice(len(v[0]), size=min(int(rc["oracle"]), len(v[0])), replace=False)
+            for k, v in rays.items()
+        }
+        todo = list(structures) + [("mitsuba", "peer", {})] * ("mitsuba" in cfg["peers"])
+        for name, kind, options in todo:
+            key = row_key(
+                mesh_id, name, kind, options, rc, cfg["render"], cfg["brute_max_triangles"]
+            )
+            path = out / "rows" / f"{key}.json"
+            if path.is_file():
+                rows.append(json.loads(path.read_text()))
+                print(f"[done] {mesh['name']:>16s} {name:>16s}", flush=True)
+                continue
+            if kind == "brute" and len(F) > cfg["brute_max_triangles"]:
+                row = {
+                    "mesh": mesh["name"],
+                    "structure": name,
+                    "kind": kind,
+                    "n_triangles": len(F),
+                    "skipped": f"brute force beyond {cfg['brute_max_triangles']} triangles",
+                }
+            elif kind == "peer":
+                row = run_peer_row(mesh, cfg, rays, oracle_idx)
+            else:
+                row = run_row(mesh, name, kind, options, cfg, rays, oracle_idx)
+            if "note" in mesh:
+                row["mesh_note"] = mesh["note"]
+            row["key"] = key
+            row["load_avg"] = list(os.getloadavg())
+            write_json(path, row)
+            rows.append(row)
+            print(
+                f"[row ] {mesh['name']:>16s} {name:>16s} "
+                + " ".join(
+                    f"{k}={row[k]:.4g}"
+                    for k in ("build_s", "coherent_mrays_s", "incoherent_mrays_s", "render_s")
+                    if isinstance(row.get(k), float)
+                ),
+                flush=True,
+            )
+        del rays
+    machine = {
+        "cpu_count": os.cpu_count(),
+        "jax": jax.__version__,
+        "jax_devices": [str(d) for d in jax.devices()],
+        "platform": platform.platform(),
+        "load_avg_at_end": list(os.getloadavg()),
+    }
+    result = {
+        "config": str(cfg_path),
+        "full": args.full,
+        "notes": notes,
+        "machine": machine,
+        "meshes": [
+            {k: v for k, v in m.items() if k not in ("V", "F")} | {"n_triangles": len(m["F"])}
+            for m in meshes
+        ],
+        "rows": rows,
+    }
+    if not args.skip_adaptive:
+        key = row_key("adaptive", cfg["adaptive"])
+        path = out / "rows" / f"adaptive-{key}.json"
+        if path.is_file():
+            adaptive = json.loads(path.read_text())
+        else:
+            adaptive = run_adaptive(cfg, out)
+            write_json(path, adaptive)
+        write_json(out / "adaptive.json", adaptive)
+        result["adaptive"] = {k: v for k, v in adaptive.items() if k != "uniform_curve"}
+        print(
+            "[adaptive] samples saved {:.1%}, relMSE adaptive {:.3g} vs uniform at equal time "
+            "{:.3g}".format(
+                adaptive["samples_saved"],
+                adaptive["adaptive_relmse"],
+                adaptive["uniform_relmse_equal_time"],
+            ),
+            flush=True,
+        )
+    write_json(out / "structures.json", result)
+    write_csv(out / "structures.csv", rows)
+    plot(rows, out)
+    print(
+        f"wrote {out}/structures.json, structures.csv, build_time.png, render_time.png, "
+        "vs_triangles.png" + (", adaptive.json" if not args.skip_adaptive else "")
+    )
+    return result
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
