@@ -104,7 +104,7 @@ def test_cli_killed_mid_render_resumes(tmp_path):
     assert 0 < done < 100
     code = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert code.returncode == 0, code.stderr
-    assert "resumed" in code.stdout
+    assert f"resumed from pass {done} of 100" in code.stdout, code.stdout  # the last saved pass
     assert not ckpt.exists()
     img = read_image(out / "image.exr")
     assert np.isfinite(img).all() and img.mean() > 0

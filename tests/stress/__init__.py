@@ -343,6 +343,72 @@ def pathological_lights(width: int = 8) -> Scene:
     ).validate()
 
 
+def pathological_materials(width: int = 12, max_depth: int = 6) -> Scene:
+    """Every material pathology in one closed box lit by an area light: a glass sphere (total
+    internal reflection inside), a dielectric of IOR exactly 1 (eta = 1: no refraction, Fresnel
+    0), rough dielectric and rough conductor spheres of roughness 1e-4 (near-delta microfacet
+    lobes), a smooth conductor, a plane seen exactly edge-on (rays parallel to it) and a plane
+    at ~0.6 degrees (Fresnel at cos -> 0), a zero-area and a needle triangle on the glass."""
+    v, f = shp.cube()
+    box = Shape("box", v * 2.0, f[:, ::-1].copy(), "wall")
+    lv, lf = shp.rectangle()
+    lamp_m = shp.compose([shp.scale(0.6), shp.rotate((1, 0, 0), 90), shp.translate((0, 1.95, 0))])
+    lamp = Shape(
+        "lamp",
+        shp.transform_points(lamp_m, lv).astype(np.float32),
+        lf,
+        "wall",
+        emission=(8.0, 8.0, 8.0),
+    )
+    spheres = []
+    for i, (mat, c) in enumerate(
+        [
+            ("glass", (-1.0, -1.2, 0.5)),
+            ("ior_one", (0.0, -1.2, 0.5)),
+            ("rough_glass", (1.0, -1.2, 0.5)),
+            ("rough_gold", (-0.5, -0.3, 1.0)),
+            ("mirror_al", (0.6, -0.3, 1.0)),
+        ]
+    ):
+        sv, sf = shp.sphere(center=c, radius=0.45, subdivisions=2)
+        spheres.append(Shape(f"sphere{i}", sv.astype(np.float32), sf, mat))
+    # edge-on plane: the camera looks along it (camera at y = 0.4, plane y = 0.4)
+    ev = np.float32([[-1.5, 0.4, -1.0], [1.5, 0.4, -1.0], [1.5, 0.4, 1.8], [-1.5, 0.4, 1.8]])
+    edge = Shape("edge_on", ev, np.int32([[0, 1, 2], [0, 2, 3]]), "rough_glass")
+    gv = np.float32([[-1.5, 0.42, -1.0], [1.5, 0.42, -1.0], [1.5, 0.45, 1.8], [-1.5, 0.45, 1.8]])
+    grazing = Shape("grazing", gv, np.int32([[0, 2, 1], [0, 3, 2]]), "glass")
+    dv = np.float32(
+        [[0, -1.2, 0.05], [0, -1.2, 0.05], [0, -1.2, 0.05], [-1, -1, 0], [0, -1, 0], [1, -1, 0]]
+    )
+    degenerate = Shape("degenerate", dv, np.int32([[0, 1, 2], [3, 4, 5]]), "glass")
+    return Scene(
+        shapes=(box, lamp, *spheres, edge, grazing, degenerate),
+        materials={
+            "wall": Material(reflectance=(0.7, 0.7, 0.7)),
+            "glass": Material(type="dielectric", params=(("eta", 1.5),)),
+            "ior_one": Material(type="dielectric", params=(("int_ior", 1.0), ("ext_ior", 1.0))),
+            "rough_glass": Material(
+                type="roughdielectric", params=(("alpha", 1e-4), ("eta", 1.33))
+            ),
+            "rough_gold": Material(
+                type="roughconductor", params=(("alpha", 1e-4), ("material", "Au"))
+            ),
+            "mirror_al": Material(type="conductor", params=(("material", "Al"),)),
+        },
+        camera=Camera(
+            to_world=shp.lookat((0, 0.4, -1.9), (0, 0.4, 0.0), (0, 1, 0)),
+            fov=80.0,
+            width=width,
+            height=width,
+            near_clip=1e-3,
+            far_clip=10.0,
+        ),
+        integrator=IntegratorSettings(max_depth=max_depth, rr_depth=max_depth, spp_per_pass=8),
+        spp=8,
+        source="<stress pathological materials>",
+    ).validate()
+
+
 # ----------------------------------------------------------------------------- case registry
 
 
@@ -452,6 +518,7 @@ def run_scene_case(
     img, bad = renderer.render(scene, spp=case.spp, seed=seed)
     m = case.measure(img, reference)
     m.update(
+        rel_mse_vs_untransformed=rel_mse(img, reference) if reference is not None else 0.0,
         translate=translate,
         scale=scale,
         nonfinite_samples=bad,

@@ -13,7 +13,7 @@ import pytest
 
 import jaxray
 
-from . import Renderer, cornell, nonfinite_pixels, pathological_lights
+from . import Renderer, cornell, nonfinite_pixels, pathological_lights, pathological_materials
 
 
 @contextlib.contextmanager
@@ -35,6 +35,20 @@ def test_pathological_lights_are_finite_under_debug_nans():
     assert bad == 0
     assert nonfinite_pixels(img) == 0
     assert np.all(img >= 0) and img.max() > 0
+
+
+def test_pathological_materials_are_finite_under_debug_nans():
+    """Total internal reflection, IOR exactly 1, roughness 1e-4 (dielectric and conductor), a
+    smooth conductor, rays parallel to a plane and at ~0.6 degrees to one, zero-area and needle
+    triangles, in one closed lit box: 0 non-finite samples and pixels, and light arrives."""
+    r = Renderer()
+    scene = pathological_materials()
+    arrays = r.arrays(scene)
+    with debug_nans():
+        img, bad = r.render(scene, spp=8, arrays=arrays)
+    assert bad == 0
+    assert nonfinite_pixels(img) == 0
+    assert np.all(img >= 0) and img.mean() > 0.01
 
 
 @pytest.mark.xfail(
