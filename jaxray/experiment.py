@@ -16,8 +16,9 @@ finished yet and writes, under ``DIR``::
     error_vs_time.png, equal_time.png
 
 Every file is written atomically. A finished run (``result.json`` present, same configuration) is
-never rendered again; an interrupted one is redone from its first pass. Reference renders keep a
-checkpoint, so a killed reference render resumes.
+never rendered again; an interrupted jaxray run continues from its checkpoint (``checkpoint.npz``
+and ``progress.partial.npz``, removed once the run is done), a Mitsuba run starts over. Reference
+renders keep a checkpoint too.
 """
 
 from __future__ import annotations
@@ -420,16 +421,33 @@ def log_passes(n_pass: int, points: int) -> list[int]:
 
 
 class _Recorder:
-    """``render(callback=...)``: logs metrics at log-spaced passes and keeps a few snapshots."""
+    """``render(callback=...)``: logs metrics at log-spaced passes and keeps a few snapshots.
 
-    def __init__(self, reference, names, spp: int, points: int, snapshots: int):
+    With ``checkpoint`` (the render's checkpoint file) and ``state``: whenever the render has just
+    saved its checkpoint, the log so far is saved to ``state`` too, and a resumed render continues
+    the log of the interrupted one (entries from passes it redoes are dropped)."""
+
+    def __init__(self, reference, names, spp: int, points: int, snapshots: int,
+                 checkpoint: Path | None = None, state: Path | None = None):  # fmt: skip
         self.reference, self.names, self.spp = reference, names, spp
         self.points, self.n_snap = points, snapshots
+        self.checkpoint, self.state = checkpoint, state
         self.rows: list[dict] = []
         self.snapshots: dict[int, np.ndarray] = {}
         self.logged: set[int] | None = None
         self.snap: set[int] = set()
         self.seconds = 0.0
+        self._ckpt_mtime = self._mtime()
+        if state is not None and state.is_file() and self._ckpt_mtime is not None:
+            with np.load(state, allow_pickle=False) as z:
+                self.rows = json.loads(str(z["rows"]))
+                self.snapshots = {int(i): z["images"][j] for j, i in enumerate(z["passes"])}
+
+    def _mtime(self) -> int | None:
+        try:
+            return self.checkpoint.stat().st_mtime_ns if self.checkpoint is not None else None
+        except FileNotFoundError:
+            return None
 
     def __call__(self, i: int, image: np.ndarray, stats: dict) -> None:
         t0 = time.perf_counter()
@@ -439,22 +457,36 @@ class _Recorder:
             self.logged = set(logged)
             pick = np.unique(np.round(np.geomspace(1, len(logged), max(self.n_snap, 1)))) - 1
             self.snap = {logged[int(j)] for j in pick} | {n_pass - 1}
+            self.rows = [r for r in self.rows if r["pass"] < i]  # i: the first pass rendered now
+            self.snapshots = {k: v for k, v in self.snapshots.items() if k < i}
         if i in self.logged:
             row = {"pass": i, "spp": stats["spp"], "time_s": stats["time_s"]}
             row.update(image_metrics(image, self.reference, self.names))
             self.rows.append(row)
             if i in self.snap:
                 self.snapshots[i] = np.asarray(image, np.float32).copy()
+        mtime = self._mtime()
+        if self.state is not None and mtime is not None and mtime != self._ckpt_mtime:
+            self._ckpt_mtime = mtime
+            passes = sorted(self.snapshots)
+            with atomic_path(self.state) as tmp, open(tmp, "wb") as f:
+                np.savez(f, rows=json.dumps(self.rows), passes=np.asarray(passes, np.int64),
+                         images=np.stack([self.snapshots[k] for k in passes])
+                         if passes else np.zeros((0, 1, 1, 3), np.float32))  # fmt: skip
         self.seconds += time.perf_counter() - t0
 
 
 # ------------------------------------------------------------------------------------ renderers
-def _render_jaxray(run: Run, scene, rec: _Recorder, progress: bool):
+def _render_jaxray(run: Run, scene, rec: _Recorder, progress: bool, checkpoint_every_s: float):
+    """``render`` with a checkpoint in the run folder: a killed run resumes after its last saved
+    pass (the image equals an uninterrupted render's; ``time_s`` adds up the passes of both
+    processes, ``compile_s`` is the last process's)."""
     from .render import render
 
     c = run.config
     rscene = scene.replace(accel=c["accel"], integrator=_settings(scene, c), spp=c["spp"])
-    result = render(rscene, spp=c["spp"], seed=c["seed"], progress=progress, callback=rec)
+    result = render(rscene, spp=c["spp"], seed=c["seed"], progress=progress, callback=rec,
+                    checkpoint=rec.checkpoint, checkpoint_every_s=checkpoint_every_s)  # fmt: skip
     return result.image, result.stats
 
 
@@ -489,7 +521,7 @@ def _plan_passes(spp: int, preferred: int) -> int:
     return max(k for k in range(1, min(preferred, spp) + 1) if spp % k == 0)
 
 
-def _render_mitsuba(run: Run, scene, rec: _Recorder, progress: bool):
+def _render_mitsuba(run: Run, scene, rec: _Recorder, progress: bool, checkpoint_every_s: float):
     """Mitsuba's path tracer on the same scene (``jaxray.interop.to_mitsuba``), progressively:
     independent passes (one seed each) averaged, each timed; a first, untimed pass compiles."""
     from tqdm.auto import tqdm
@@ -581,6 +613,8 @@ def _clean_partial(folder: Path) -> None:
 
 _RUN_FILES = ("config.json", "image.exr", "image.png", "progress.csv", "snapshots.npz",
               "result.json", "error.txt")  # fmt: skip
+#: A run's resume state: the render's checkpoint and the progressive log up to it.
+CHECKPOINT, LOG_STATE = "checkpoint.npz", "progress.partial.npz"
 
 
 def finished(folder: Path, run: Run) -> dict | None:
@@ -602,15 +636,33 @@ def finished(folder: Path, run: Run) -> dict | None:
 
 
 def execute_run(run: Run, scene, reference: np.ndarray, cfg: ExperimentConfig, folder: Path,
-                *, progress: bool = False) -> dict:  # fmt: skip
-    """Render one run and write its files (``result.json`` last). Returns its result."""
+                *, progress: bool = False, checkpoint_every_s: float = 10.0) -> dict:  # fmt: skip
+    """Render one run and write its files (``result.json`` last), resuming from the run folder's
+    checkpoint when an earlier attempt left one. Returns its result."""
     t_wall = time.perf_counter()
     folder.mkdir(parents=True, exist_ok=True)
     _clean_partial(folder)
     write_json(folder / "config.json", {"key": run.key, "label": run.label, "sweep": run.sweep,
                                         "config": run.config})  # fmt: skip
-    rec = _Recorder(reference, cfg.metrics, run.config["spp"], cfg.log_points, cfg.snapshots)
-    image, stats = RENDERERS[run.config["renderer"]](run, scene, rec, progress)
+    ckpt, state = folder / CHECKPOINT, folder / LOG_STATE
+    if run.config["renderer"] != "jaxray":
+        ckpt.unlink(missing_ok=True)
+        state.unlink(missing_ok=True)
+    rec = _Recorder(reference, cfg.metrics, run.config["spp"], cfg.log_points, cfg.snapshots,
+                    checkpoint=ckpt, state=state)  # fmt: skip
+    try:
+        image, stats = RENDERERS[run.config["renderer"]](run, scene, rec, progress,
+                                                         checkpoint_every_s)  # fmt: skip
+    except JaxrayError:
+        if not ckpt.exists():
+            raise
+        # a checkpoint of another pass plan (e.g. less memory now): start the run over
+        ckpt.unlink()
+        state.unlink(missing_ok=True)
+        rec = _Recorder(reference, cfg.metrics, run.config["spp"], cfg.log_points, cfg.snapshots,
+                        checkpoint=ckpt, state=state)  # fmt: skip
+        image, stats = RENDERERS[run.config["renderer"]](run, scene, rec, progress,
+                                                         checkpoint_every_s)  # fmt: skip
     final = image_metrics(image, reference, cfg.metrics)
     write_image(folder / "image.exr", image)
     write_image(folder / "image.png", image)
@@ -650,6 +702,8 @@ def execute_run(run: Run, scene, reference: np.ndarray, cfg: ExperimentConfig, f
         "versions": versions(),
     }
     write_json(folder / "result.json", result)
+    ckpt.unlink(missing_ok=True)
+    state.unlink(missing_ok=True)
     return result
 
 
@@ -678,7 +732,8 @@ class ExperimentResult:
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: bool = False,
-                   dry_run: bool = False, log: Callable[[str], None] = print) -> ExperimentResult:  # fmt: skip
+                   dry_run: bool = False, log: Callable[[str], None] = print,
+                   checkpoint_every_s: float = 10.0) -> ExperimentResult:  # fmt: skip
     """Run every unfinished run of ``cfg`` under ``out`` and (re)write the table and figures.
 
     Configuration problems raise :class:`ConfigError` before anything is written. A run that raises
@@ -712,7 +767,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
             log(f"{r.key}  {'done' if done else 'todo'}  {r.label}")
         return ExperimentResult(out, [], [], [], [], skipped_methods)
     with _exclusive(out):
-        return _run(cfg, out, scene, runs, skipped_methods, progress, log)
+        return _run(cfg, out, scene, runs, skipped_methods, progress, log, checkpoint_every_s)
 
 
 @contextlib.contextmanager
@@ -732,7 +787,7 @@ def _exclusive(out: Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log) -> ExperimentResult:
+def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log, ckpt_s) -> ExperimentResult:
     from tqdm.auto import tqdm
 
     for p in out.iterdir():
@@ -765,7 +820,10 @@ def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log) -> Experim
         bar.set_postfix_str(r.label)
         folder = out / "runs" / r.key
         try:
-            results[r.key] = execute_run(r, scene, reference, cfg, folder, progress=progress)
+            if (folder / CHECKPOINT).is_file():
+                log(f"resuming {r.label} from {folder / CHECKPOINT}")
+            results[r.key] = execute_run(r, scene, reference, cfg, folder, progress=progress,
+                                         checkpoint_every_s=ckpt_s)  # fmt: skip
             rendered.append(r.key)
         except JaxrayError:
             raise

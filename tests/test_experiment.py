@@ -188,8 +188,9 @@ def _files_are_whole(out: Path) -> None:
         elif p.suffix in (".exr", ".png"):
             assert np.isfinite(read_image(p)).all(), p
         elif p.suffix == ".npz":
-            with np.load(p) as z:
-                assert all(z[k].size for k in z.files)
+            with np.load(p, allow_pickle=False) as z:
+                for k in z.files:
+                    np.asarray(z[k])  # reads (and CRC-checks) every member
 
 
 @pytest.fixture(scope="module")
@@ -412,3 +413,55 @@ def test_parameter_axes_reach_the_integrator(tmp_path):
     runs, _ = plan(cfg, scene, "ref")
     assert [r.config["params"] for r in runs] == [{"rr_depth": 2}, {"rr_depth": 3}]
     assert [make(_settings(scene, r.config)).rr_depth for r in runs] == [2, 3]
+
+
+@pytest.mark.slow  # two more compiles of the path tracer (~15 s quiet, ~55 s on a loaded machine)
+def test_interrupted_run_resumes_from_its_checkpoint(killed_and_resumed, tmp_path, monkeypatch):
+    """A run that dies after pass 2 of 4 continues from its checkpoint: the log keeps the first
+    passes, the image equals the uninterrupted render of the same configuration (same key)."""
+    import shutil
+
+    import jaxray.experiment as ex
+
+    _, smoke_out, _, _, _ = killed_and_resumed
+    text = textwrap.dedent("""\
+        name: smoke
+        scene: cornell-box
+        film: {width: 16, height: 16}
+        seed: 0
+        reference: {integrator: path, spp: 64, max_depth: 4, cache: CACHE}
+        methods:
+          - {name: path, integrator: path, max_depth: 4, spp_per_pass: 2, accel: bvh, spp: 8}
+        log_points: 4
+        snapshots: 2
+        """)  # smoke.yaml's path[spp=8, accel=bvh] run, alone
+    shutil.copytree(smoke_out / "reference", tmp_path / "cache")  # its cached reference
+    cfg = load_experiment(_write(tmp_path, text.replace("CACHE", str(tmp_path / "cache"))))
+    out = tmp_path / "out"
+    original = ex._Recorder.__call__
+
+    def dies_after_pass_1(self, i, image, stats):
+        original(self, i, image, stats)
+        if i == 1:
+            raise RuntimeError("killed")
+
+    monkeypatch.setattr(ex._Recorder, "__call__", dies_after_pass_1)
+    first = run_experiment(cfg, out, log=lambda s: None, checkpoint_every_s=0.0)
+    (key,) = first.failed
+    folder = out / "runs" / key
+    assert (folder / "error.txt").is_file() and (folder / ex.CHECKPOINT).is_file()
+    assert not (folder / "result.json").exists()
+    monkeypatch.setattr(ex._Recorder, "__call__", original)
+    second = run_experiment(cfg, out, log=lambda s: None, checkpoint_every_s=0.0)
+    assert second.rendered == [key] and not second.failed
+    result = json.loads((folder / "result.json").read_text())
+    assert result["stats"]["resumed_from_pass"] == 2
+    assert [p["pass"] for p in read_progress(folder)] == [0, 1, 2, 3]
+    same = smoke_out / "runs" / key  # the uninterrupted run of this configuration
+    np.testing.assert_allclose(read_image(folder / "image.exr"), read_image(same / "image.exr"),
+                               rtol=1e-6, atol=1e-7)  # fmt: skip
+    for a, b in zip(read_progress(folder), read_progress(same)):
+        assert a["spp"] == b["spp"] and a["mse"] == pytest.approx(b["mse"], rel=1e-5)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        ["config.json", "image.exr", "image.png", "progress.csv", "snapshots.npz", "result.json"]
+    )
