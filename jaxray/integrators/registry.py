@@ -25,6 +25,7 @@ INTEGRATORS: dict[str, str] = {
     "path": "path:PathIntegrator",
     "raycast": "raycast:RaycastIntegrator",
     "zbuffer": "zbuffer:ZBufferIntegrator",
+    "whitted": "whitted:WhittedIntegrator",
     "photon": "photon:PhotonIntegrator",
     "sppm": "sppm:SPPMIntegrator",
     "cone": "cone:ConeIntegrator",
