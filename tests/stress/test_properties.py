@@ -1,5 +1,6 @@
 """Property tests (hypothesis) of the single-ray kernels against float64 numpy oracles: the
-watertight ray–triangle test and the conservative slab test, on random and adversarial inputs
+watertight ray–triangle test, the conservative slab test and ray–sphere (an icosphere through the
+BVH vs float64 brute force and the analytic sphere), on random and adversarial inputs
 (rays through shared edges and vertices, axis-aligned flat boxes, zero direction components,
 magnitudes 1e-6 .. 1e6). Each example is a batch of rays drawn from a seed, jitted once."""
 
@@ -9,8 +10,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import jaxray
 from jaxray.geometry.aabb import intersect_aabb, slab_ray
 from jaxray.geometry.triangle import intersect_triangle
+from jaxray.scene import shapes as shp
 
 from . import ray_box_f64, ray_triangle_f64
 
@@ -149,3 +152,73 @@ def test_box_of_a_hit_triangle_is_hit(seed, log_scale, log_offset, zero_axis, fl
     decisive = (gap > 1e-4) & np.all(np.isfinite(o), 1)
     decisive &= np.all(hi > lo, axis=1) | (flat_axis >= 0)
     np.testing.assert_array_equal(bh[decisive], h64[decisive])
+
+
+_SPHERE = shp.sphere(radius=1.0, subdivisions=2)
+
+
+@jax.jit
+def _mesh_hits(acc, o, d):
+    h = jaxray.intersect(acc, o, d)
+    return h.t, h.prim
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    log_scale=st.integers(-4, 4),
+    log_offset=st.integers(-4, 4),
+    kind=st.sampled_from(["random", "vertex", "silhouette"]),
+)
+def test_sphere_mesh_matches_float64(seed, log_scale, log_offset, kind):
+    """Ray-sphere (jaxray spheres are icospheres, 320 faces here) through the BVH against a
+    float64 brute-force Möller–Trumbore over every face, for random rays, rays aimed exactly at
+    vertices and rays at the silhouette (aim points at 0.97-1.0 radii): decisive rays (float64
+    barycentrics > rel from every edge on every face) agree on hit/miss and t, rays at vertices
+    always hit (watertight), and every hit point lies between the mesh's inscribed radius and the
+    analytic sphere (|x - c| in [r_in, 1] s up to float32 rounding)."""
+    if log_offset - log_scale > 3:
+        return  # the mesh's float32 vertices are too coarse relative to its size
+    rng = np.random.default_rng(seed)
+    v, f = _SPHERE
+    s, off = 10.0**log_scale, 10.0**log_offset
+    c = rng.uniform(-1, 1, 3) * off
+    v32 = (v.astype(np.float64) * s + c).astype(np.float32)
+    u = rng.normal(size=(N, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    if kind == "vertex":  # from the vertex's own side, transversal (within ~35 deg of its normal)
+        target = v32[rng.integers(0, len(v32), N)].astype(np.float64)
+        vn = (target - c) / np.linalg.norm(target - c, axis=1, keepdims=True)
+        u = vn + 0.4 * u
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+    o = (c + 3.0 * s * u).astype(np.float32)
+    if kind != "vertex":
+        w = rng.normal(size=(N, 3))
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        r = rng.uniform(0, 1.2, (N, 1)) if kind == "random" else rng.uniform(0.97, 1.0, (N, 1))
+        target = c + r * s * w
+    d = (target - o.astype(np.float64)).astype(np.float32)
+    t, prim = (np.asarray(x) for x in _mesh_hits(jaxray.build_accel(v32, f), o, d))
+    assert not np.any(np.isnan(t)) and np.all((prim < 0) == np.isinf(t))
+    tri = v32.astype(np.float64)[f]
+    with np.errstate(all="ignore"):
+        t64, b1, b2, det = ray_triangle_f64(
+            o[:, None], d[:, None], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]
+        )
+        margin = np.minimum(np.minimum(np.abs(b1), np.abs(b2)), np.abs(1 - b1 - b2))
+    t64 = t64.min(axis=1)
+    rel = 1e-4 * max(1.0, 10.0 ** (log_offset - log_scale))
+    decisive = np.all((margin > rel) | (det == 0), axis=1)
+    np.testing.assert_array_equal(np.isfinite(t)[decisive], np.isfinite(t64)[decisive])
+    both = decisive & np.isfinite(t) & np.isfinite(t64)
+    np.testing.assert_allclose(t[both], t64[both], rtol=1e-4 + 1e-6 * rel)
+    if kind == "vertex":
+        assert np.all(prim >= 0)
+    hit = prim >= 0
+    x = o[hit].astype(np.float64) + t[hit, None] * d[hit].astype(np.float64)
+    dist = np.linalg.norm(x - c, axis=1) / s
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    r_in = np.min(np.abs(np.sum((tri[:, 0] - c) * n, axis=1))) / s
+    slack = 1e-4 * max(1.0, 10.0 ** (log_offset - log_scale))
+    assert np.all(dist >= r_in - slack) and np.all(dist <= 1.0 + slack), (dist.min(), dist.max())
