@@ -505,6 +505,15 @@ TRANSLATIONS = (0.0, 1e2, 1e3, 1e4, 1e5, 1e6)
 SCALES = (1e-4, 1e-2, 1.0, 1e2, 1e4)
 
 
+def _difference(img, reference) -> float:
+    """Relative MSE vs the untransformed render; MSE where that render is black (closed box)."""
+    if reference is None:
+        return 0.0
+    if not np.any(reference):
+        return float(np.mean(np.asarray(img, np.float64) ** 2))
+    return rel_mse(img, reference)
+
+
 def run_scene_case(
     case: SceneCase,
     *,
@@ -518,7 +527,7 @@ def run_scene_case(
     img, bad = renderer.render(scene, spp=case.spp, seed=seed)
     m = case.measure(img, reference)
     m.update(
-        rel_mse_vs_untransformed=rel_mse(img, reference) if reference is not None else 0.0,
+        rel_mse_vs_untransformed=_difference(img, reference),
         translate=translate,
         scale=scale,
         nonfinite_samples=bad,
