@@ -4,7 +4,7 @@
 # quad of meshes/cbox_*.obj is split as a fan (0 1 2, 0 2 3), as Mitsuba's OBJ loader does.
 description: Cornell box (Mitsuba 3 cbox-rgb), RGB reflectances, one area light
 spp: 64
-accel: bvh
+accel: auto
 integrator: {type: path, max_depth: 6, rr_depth: 5, spp_per_pass: 4}
 camera:
   type: perspective

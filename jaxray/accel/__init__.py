@@ -9,6 +9,8 @@
 ``jaxray._sharding.map_batch``. Build statistics: ``dict(accel.stats)``; memory: ``accel.nbytes``.
 """
 
+from functools import partial
+
 from .._sharding import map_batch
 from .base import AbstractAccel as AbstractAccel
 from .base import Hits as Hits
@@ -16,26 +18,56 @@ from .brute import BruteForce as BruteForce
 from .brute import build_brute as build_brute
 from .brute import intersect_brute as intersect_brute
 from .brute import occluded_brute as occluded_brute
+from .bsp import BSP as BSP
+from .bsp import build_bsp as build_bsp
 from .bvh import BVH as BVH
 from .bvh import build_bvh as build_bvh
 from .hbvh import HBVH as HBVH
 from .hbvh import build_hbvh as build_hbvh
+from .kdtree import KDTree as KDTree
+from .kdtree import build_kdtree as build_kdtree
+from .octree import Octree as Octree
+from .octree import build_octree as build_octree
 
-_BUILDERS = {"bvh": build_bvh, "brute": build_brute, "hbvh": build_hbvh}
+_BUILDERS = {
+    "bvh": build_bvh,
+    "bvh4": partial(build_bvh, width=4),
+    "bvh8": partial(build_bvh, width=8),
+    "brute": build_brute,
+    "hbvh": build_hbvh,
+    "kdtree": build_kdtree,
+    "octree": build_octree,
+    "bsp": build_bsp,
+}
+#: Triangle count up to which ``kind="auto"`` picks ``brute`` (measured on the Cornell box, 38
+#: triangles: brute ~2.3x the BVH's path-tracing samples/s; the BVH wins from a few hundred).
+AUTO_BRUTE_MAX_TRIANGLES = 64
 #: Names ``build_accel(kind=...)`` and the scene formats' ``accel:`` accept.
-ACCEL_KINDS = tuple(sorted(_BUILDERS))
+ACCEL_KINDS = tuple(sorted(_BUILDERS)) + ("auto",)
 
 
 def build_accel(vertices, faces, kind: str = "bvh", **options) -> AbstractAccel:
-    """Build an acceleration structure on the host. ``kind="bvh"`` options: ``leaf_size`` (4),
-    ``bins`` (16), ``lanes`` (persistent-lane pool size, 2048), ``steps`` (steps per loop iteration, 1).
+    """Build an acceleration structure on the host. ``kind="auto"`` (the scenes' default): ``brute``
+    up to ``AUTO_BRUTE_MAX_TRIANGLES`` triangles, else ``bvh``. ``kind="bvh"`` options:
+    ``leaf_size`` (4), ``bins`` (16), ``lanes`` (persistent-lane pool size, 2048), ``steps``
+    (steps per loop iteration, 1).
     ``kind="hbvh"``: the BVH's options plus ``sphere`` ("tight"/"box"), ``cost_model``
     ("volumes"/"lanes"), ``box_cost``, ``sphere_cost``, ``tri_cost`` (see ``accel/hbvh.py``).
-    ``kind="brute"``: every ray against every triangle, ``block`` rays at a time (1024); fastest
-    for a few dozen triangles.
+    ``kind="kdtree"``: SAH kd-tree, ``intersect_cost`` (5), ``traversal_cost`` (1),
+    ``empty_bonus`` (0.5), ``max_prims`` (4), ``max_depth`` (-1: 8 + 1.3 log2 n), ``leaf_size`` (4),
+    ``max_candidates`` (0: all events).
+    ``kind="octree"``: linear octree, ``max_depth`` (10), ``max_prims`` (8), ``max_growth`` (2.0).
+    ``kind="bsp"``: arbitrary split planes, the kd-tree's options plus ``directions`` (7 or 13),
+    ``tri_planes`` (4), ``max_candidates`` (128) (see ``accel/kdtree.py``, ``octree.py``,
+    ``bsp.py``).
+    ``kind="bvh4"`` / ``"bvh8"``: the BVH collapsed into 4/8-child nodes (same options).
+    ``kind="brute"``: every ray against every triangle, ``block`` rays at a time (256), ``unroll``
+    triangles per loop step (8); fastest for a few dozen triangles.
     """
+    if kind == "auto":
+        kind = "brute" if len(faces) <= AUTO_BRUTE_MAX_TRIANGLES else "bvh"
     if kind not in _BUILDERS:
-        raise ValueError(f"build_accel: unknown kind {kind!r}; expected one of {sorted(_BUILDERS)}")
+        raise ValueError(f"build_accel: unknown kind {kind!r}; expected one of {ACCEL_KINDS}")
     return _BUILDERS[kind](vertices, faces, **options)
 
 

@@ -107,7 +107,7 @@ def cornell_box() -> Scene:
         materials={k: Material("diffuse", v, two_sided=False) for k, v in CBOX_REFLECTANCE.items()},
         camera=camera,
         integrator=IntegratorSettings(type="path", max_depth=6, rr_depth=5),
-        accel="bvh",
+        accel="auto",
         spp=64,
         source="cornell-box",
     )

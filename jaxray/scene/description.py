@@ -119,7 +119,7 @@ class Scene:
     camera: Camera
     point_lights: tuple[PointLight, ...] = ()
     integrator: IntegratorSettings = IntegratorSettings()
-    accel: str = "bvh"
+    accel: str = "auto"
     #: Default sample count from the scene file (the CLI and ``render`` may override it).
     spp: int = 64
     #: Where the scene came from (file path or built-in name), used in error messages.

@@ -628,7 +628,7 @@ def parse_scene_dict(
         raise root.key(data, "spp").error(
             f"is {spp}; expected a positive number of samples per pixel"
         )
-    accel = _choice(data.get("accel", "bvh"), ACCEL_KINDS, root.key(data, "accel"))
+    accel = _choice(data.get("accel", "auto"), ACCEL_KINDS, root.key(data, "accel"))
 
     scene = Scene(
         shapes=shapes,
