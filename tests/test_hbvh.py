@@ -100,7 +100,9 @@ def test_matches_brute_on_bunny(bunny, variant):
     _check_closest(V, F, _intersect(acc, o2, d2), intersect_brute(V, F, o2, d2), o2, d2)
 
 
-@pytest.mark.parametrize("variant", ["lanes", "cheap_spheres"])
+@pytest.mark.parametrize(
+    "variant", [pytest.param("lanes", marks=pytest.mark.slow), "cheap_spheres"]
+)
 def test_matches_brute_on_round_mesh(variant):
     m = trimesh.creation.icosphere(subdivisions=4)
     V = (np.asarray(m.vertices) * [2.0, 1.0, 1.5]).astype(np.float32)
@@ -123,6 +125,7 @@ def test_matches_brute_on_round_mesh(variant):
     _check_closest(V, F, h2, intersect_brute(V, F, o2, d2), o2, d2)
 
 
+@pytest.mark.slow
 def test_tmax_and_active(bunny):
     V, F, accs = bunny
     acc = accs["lanes"]
