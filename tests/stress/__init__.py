@@ -3,8 +3,9 @@ float64 oracles) used by ``tests/stress/test_*.py`` and by ``experiments/stress.
 
 Adding a case: append a :class:`SceneCase` to :data:`SCENE_CASES` (a scene builder plus what must
 hold) or a :class:`RayCase` to :data:`RAY_CASES` (triangles + rays + expectations); the parametrized
-tests and the report pick every entry up. Materials other than diffuse are not covered yet: when they
-land, add scene cases whose builder uses them.
+tests and the report pick every entry up. The translation/scale sweeps use diffuse scenes; every
+other BSDF's pathologies (TIR, IOR 1, roughness 1e-4, conductors, grazing) are rendered under
+``jax_debug_nans`` by :func:`pathological_materials`: a new material kind gets a sphere there.
 """
 
 from __future__ import annotations
