@@ -153,8 +153,8 @@ def load_config(path: pathlib.Path, full: bool) -> dict:
             "a positive integer",
         )
     acc = cfg.get("accels", "all")
-    if acc == "all":
-        acc = list(ACCEL_KINDS)
+    if acc == "all":  # every structure; "auto" only picks one of them
+        acc = [k for k in ACCEL_KINDS if k != "auto"]
     _need(
         isinstance(acc, list) and all(a in ACCEL_KINDS for a in acc),
         path,

@@ -13,7 +13,7 @@ meshes:
   - {name: bunny, file: stanford/bunny_bun_zipper.ply}
 subdivided:
   - {base: bunny-lowres, target_triangles: 50000}
-# every registered kind (jaxray.accel.ACCEL_KINDS), or a list of names
+# every registered structure (jaxray.accel.ACCEL_KINDS but the "auto" selector), or a list
 accels: all
 # build options per kind, e.g. {bvh: {leaf_size: 4}, hbvh: {sphere: tight, cost_model: lanes}}
 accel_options: {}
