@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _peers import import_mitsuba
 
 import jaxray
 from jaxray.data import data_path
 from jaxray.io import read_image, write_image, write_json
 from jaxray.metrics import psnr, relmse
-
-from _peers import import_mitsuba
+from jaxray.render import clear_compile_cache
 
 
 def mitsuba_render(mi, xml: Path, res: int, spp: int, max_depth: int, seed: int = 0):
@@ -81,6 +81,7 @@ def main(argv=None) -> int:
         if spp not in mitsuba_cache:
             mitsuba_cache[spp] = mitsuba_render(mi, xml, args.res, spp, args.max_depth, seed=spp)
         mi_img, mi_s = mitsuba_cache[spp]
+        clear_compile_cache()  # every row reports a real compile time
         jr = jaxray.render(scene.replace(accel=accel), spp=spp, seed=spp, progress=False)
         row = {
             "spp": spp,

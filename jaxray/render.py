@@ -159,6 +159,39 @@ def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int
     return jax.jit(one_pass)
 
 
+#: Compiled pass programs, keyed by everything that shapes them (integrator settings, array
+#: shapes/dtypes and static fields, samples per pass, devices), so sweeps and repeated renders of
+#: the same scene structure compile once per process. Least recently used first; bounded.
+_PASS_CACHE: dict = {}
+_PASS_CACHE_SIZE = 16
+
+
+def clear_compile_cache() -> None:
+    """Forget compiled pass programs (benchmarks that time compilation call it first)."""
+    _PASS_CACHE.clear()
+
+
+def _compiled_pass(integ, arrays, spp_pass, num_devices, key, carry):
+    """(compiled pass, whether it came from the cache)."""
+    leaves, treedef = jax.tree_util.tree_flatten((arrays, carry))
+    try:
+        cache_key = (integ, treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves),
+                     spp_pass, num_devices, len(devices()))
+        hash(cache_key)
+    except TypeError:  # an integrator with array fields: not hashable, compile every time
+        cache_key = None
+    if cache_key is not None and cache_key in _PASS_CACHE:
+        _PASS_CACHE[cache_key] = _PASS_CACHE.pop(cache_key)  # most recently used last
+        return _PASS_CACHE[cache_key], True
+    step = _build_pass(integ, arrays, spp_pass, num_devices)
+    compiled = step.lower(arrays, key, *carry).compile()
+    if cache_key is not None:
+        _PASS_CACHE[cache_key] = compiled
+        while len(_PASS_CACHE) > _PASS_CACHE_SIZE:
+            _PASS_CACHE.pop(next(iter(_PASS_CACHE)))
+    return compiled, False
+
+
 def render(
     scene: Scene,
     *,
@@ -203,11 +236,10 @@ def render(
     h, w = scene.camera.height, scene.camera.width
 
     base_key = jax.random.key(seed)
-    step = _build_pass(integ, arrays, spp_pass, num_devices)
     state = integ.init_state(arrays) if hasattr(integ, "init_state") else None
     carry = () if state is None else (state,)
     t0 = time.perf_counter()
-    compiled = step.lower(arrays, base_key, *carry).compile()
+    compiled, cached = _compiled_pass(integ, arrays, spp_pass, num_devices, base_key, carry)
     compile_s = time.perf_counter() - t0
 
     if progress is None:
@@ -252,6 +284,7 @@ def render(
     stats.update(
         time_s=t_render,
         compile_s=compile_s,
+        compile_cached=cached,
         spp=n_pass * spp_pass,
         spp_per_pass=spp_pass,
         passes=n_pass,

@@ -20,7 +20,7 @@ from ..geometry.triangle import (
     triangle_distance,
 )
 from .base import AbstractAccel, Hits
-from .bvh import _float_dtype, valid_faces
+from .bvh import BuildStats, _float_dtype, valid_faces
 
 
 def _inputs(vertices, faces, o, d, tmax):
@@ -135,7 +135,7 @@ class BruteForce(AbstractAccel):
     ids: Int[Array, " F"]  # original face index, INT32_MAX for padding
     block: int = eqx.field(static=True)
     unroll: int = eqx.field(static=True)
-    stats: dict = eqx.field(static=True)
+    stats: BuildStats = eqx.field(static=True)
 
     @property
     def nbytes(self) -> int:
@@ -294,4 +294,4 @@ def build_brute(vertices, faces, *, block: int = 256, unroll: int = 8) -> BruteF
     stats = {"kind": "brute", "num_triangles": n, "num_vertices": len(used),
              "build_s": time.perf_counter() - t0}
     return BruteForce(jnp.asarray(verts), jnp.asarray(fc), jnp.asarray(ids), int(block),
-                      int(unroll), stats)
+                      int(unroll), BuildStats(stats))
