@@ -26,6 +26,7 @@ INTEGRATORS: dict[str, str] = {
     "raycast": "raycast:RaycastIntegrator",
     "zbuffer": "zbuffer:ZBufferIntegrator",
     "whitted": "whitted:WhittedIntegrator",
+    "radiosity": "radiosity:RadiosityIntegrator",
     "photon": "photon:PhotonIntegrator",
     "sppm": "sppm:SPPMIntegrator",
     "cone": "cone:ConeIntegrator",

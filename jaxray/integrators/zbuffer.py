@@ -83,14 +83,14 @@ def pixel_rays(scene: SceneArrays, offset: Float[Array, " 2"]):
     return jax.vmap(lambda f: generate_ray(cam, f))(film)
 
 
-def _clip_near(pc: Float[Array, "3 3"], near) -> tuple[Float[Array, "4 3"], Array]:
-    """Clip a camera-space triangle to ``z >= near``: a convex polygon of up to 4 vertices, as 4
-    vertices (repeats for fewer) and whether anything is left."""
-    dist = pc[:, 2] - near
+def clip_triangle(v: Float[Array, "3 3"], dist: Float[Array, " 3"]):
+    """Sutherland-Hodgman clip of triangle ``v`` to the half-space ``dist >= 0`` (``dist`` the
+    signed distances of its vertices): a convex polygon of up to 4 vertices, returned as 4
+    (the last one repeated: zero-length edges) and whether at least a triangle is left."""
     inside = dist >= 0
     cand, valid = [], []
     for k in range(3):
-        a, b = pc[k], pc[(k + 1) % 3]
+        a, b = v[k], v[(k + 1) % 3]
         da, db = dist[k], dist[(k + 1) % 3]
         cand.append(a)
         valid.append(inside[k])
@@ -101,11 +101,10 @@ def _clip_near(pc: Float[Array, "3 3"], near) -> tuple[Float[Array, "4 3"], Arra
     cand = jnp.stack(cand)  # (6, 3)
     valid = jnp.stack(valid)
     count = jnp.sum(valid)
-    # Compact the valid candidates in order; pad with the last one (zero-length edges).
+    # Compact the valid candidates in order; pad with the last one.
     pos = jnp.cumsum(valid) - 1
     order = jnp.argsort(jnp.where(valid, pos, 6 + jnp.arange(6)))
-    last = jnp.maximum(count - 1, 0)
-    idx = jnp.minimum(jnp.arange(4), last)
+    idx = jnp.minimum(jnp.arange(4), jnp.maximum(count - 1, 0))
     return cand[order[idx]], count >= 3
 
 
@@ -149,7 +148,7 @@ def rasterize(
     pbuf0 = jnp.full((hp, wp), -1, jnp.int32)
 
     def triangle(f, bufs):
-        poly, alive = _clip_near(pc[f], near)
+        poly, alive = clip_triangle(pc[f], pc[f, :, 2] - near)
         s = project(poly)  # (4, 2) film coordinates
         nxt = jnp.roll(s, -1, axis=0)
         area = jnp.sum(s[:, 0] * nxt[:, 1] - s[:, 1] * nxt[:, 0])
