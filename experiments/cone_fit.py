@@ -112,6 +112,7 @@ def main(argv=None):
                               max_steps=60)  # compiled: the solve alone
             row[name] = mse([p_test], [refs["held_out"]], res.model, "gaussian", 4.0, [w_test])
             row[name + "_fit"] = dict(res.to_json(), time_compiled_s=res2.time_s)
+        row["gradient_memory"] = gradient_memory(p_train, refs["train"], r_heur)
         best = min(row[h] for h in heuristics)
         row["fitted_vs_best_heuristic"] = min(row["fit_global"], row["fit_adaptive"]) / best
         sweep.append(row)
@@ -182,6 +183,22 @@ def main(argv=None):
     print(out["cache"])
     write_json(args.out / "cone_fit.json", out)
     plot(args.out / "cone_fit.png", sweep, imgs, refs["held_out"], w)
+
+
+def gradient_memory(problem, ref, r):
+    """XLA's temporary buffers for the reverse-mode gradient of the MSE in log r, against the
+    size of the neighbour lists (Q k floats)."""
+    ref = jnp.asarray(ref)
+
+    def loss(log_r, p):
+        return jnp.mean((problem_image(p, GlobalRadius(log_r), "gaussian", 4.0) - ref) ** 2)
+
+    compiled = jax.jit(jax.grad(loss)).lower(jnp.log(jnp.asarray(r)), problem).compile()
+    mem = compiled.memory_analysis()
+    q, k = problem.maps[0].dist2.shape
+    return {"temp_bytes": int(mem.temp_size_in_bytes), "argument_bytes":
+            int(mem.argument_size_in_bytes), "neighbour_list_bytes": 4 * q * k,
+            "Q": q, "k": k}
 
 
 def plot(path, sweep, imgs, ref, w):

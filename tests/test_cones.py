@@ -139,20 +139,24 @@ def test_gradients_clean_at_tiny_and_huge_radius():
     prob = ConeProblem(maps=(mp,), base=jnp.zeros((32, 3)), width=8, height=4, spp=1)
     ref = jnp.ones((4, 8, 3))
     with jax.debug_nans(True):
-        for log_r in (-60.0, 60.0, 0.0):
-            for model in (
-                GlobalRadius(jnp.asarray(log_r)),
-                PerMapRadius(jnp.asarray([log_r])),
-                AdaptiveRadius(jnp.asarray([log_r]), jnp.asarray(0.5)),
-            ):
-                for name in ("gaussian", "cone", "epanechnikov"):
+        for make in (
+            lambda x: GlobalRadius(x),
+            lambda x: PerMapRadius(x[None]),
+            lambda x: AdaptiveRadius(x[None], jnp.asarray(0.5)),
+        ):
+            for name in ("gaussian", "cone", "epanechnikov"):
 
-                    def loss(m, s, name=name):
+                @jax.jit
+                def grads(log_r, s, make=make, name=name):
+                    def loss(m, s):
                         return jnp.mean((problem_image(prob, m, name, s) - ref) ** 2)
 
-                    g_m, g_s = jax.grad(loss, argnums=(0, 1))(model, jnp.asarray(3.0))
+                    return jax.grad(loss, argnums=(0, 1))(make(log_r), s)
+
+                for log_r in (-60.0, 60.0, 0.0):
+                    g_m, g_s = grads(jnp.asarray(log_r), jnp.asarray(3.0))
                     for leaf in jax.tree_util.tree_leaves(g_m) + [g_s]:
-                        assert np.all(np.isfinite(np.asarray(leaf))), (log_r, model, name)
+                        assert np.all(np.isfinite(np.asarray(leaf))), (log_r, name)
     # r below R_MIN is clamped: the estimate of a photon at the query is finite
     out = kernel_sum("gaussian", jnp.zeros((1, 1)), jnp.asarray([0.0]), jnp.asarray(4.0),
                      jnp.ones((1, 1, 1)))

@@ -122,7 +122,7 @@ def build_cache(
 
     def accept(nv, idx):
         j = jnp.minimum(idx, m - 1)
-        return (photons.wi[j] @ nv > 0) & (jnp.abs(photons.normal[j] @ nv) >= cos_min) & valid[j]
+        return (photons.wi[j] @ nv > 0) & (jnp.abs(photons.normal[j] @ nv) >= cos_min)
 
     levels = []
     for lvl in range(num_levels):

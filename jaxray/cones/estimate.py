@@ -33,12 +33,12 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 from ..geometry.frame import coordinate_system, to_local
 from ..integrators.path import _bsdf, _camera_rays, _dispatch
 from ..materials.base import safe_div
-from ..photons.grid import build_grid, gather
+from ..photons.grid import accumulate, build_grid, gather
 from ..photons.maps import table_size
 from ..photons.record import Photons
 from ..photons.visible import VisiblePoints, walk
 from ..scene.arrays import SceneArrays
-from .kernels import R_MAX, R_MIN, get_kernel
+from .kernels import R_MAX, R_MIN, evaluate, get_kernel
 
 
 def _weights(kernel, d2, r, shape):
@@ -151,7 +151,7 @@ def gather_map(
         j = jnp.minimum(idx, m - 1)
         wi = photons.wi[j]
         nj = photons.normal[j]
-        return (wi @ nq > 0) & (jnp.abs(nj @ nq) >= cos_min) & valid[j]
+        return (wi @ nq > 0) & (jnp.abs(nj @ nq) >= cos_min)
 
     nb = gather(grid, vp.position, R, k=k, accept=accept, query_data=n_f)
     nb = jax.tree_util.tree_map(lax.stop_gradient, nb)
@@ -207,6 +207,62 @@ def map_members(photons: Photons, layout: str, direct: bool) -> tuple[Bool[Array
     raise ConfigError(f"maps is {layout!r}; expected one of {MAP_LAYOUTS}")
 
 
+def camera_points(
+    scene: SceneArrays, *, key: PRNGKeyArray, spp: int, max_depth: int, direct: bool
+) -> VisiblePoints:
+    """Visible points of the camera's ``spp`` samples per pixel (sample ``i`` in pixel
+    ``i // spp``), with the emission seen on the way (and direct light with ``direct``)."""
+    cam = scene.camera
+    n = cam.width * cam.height * spp
+    index = jnp.arange(n, dtype=jnp.int32)
+    o, d, tmax = _camera_rays(scene, key, index, spp)
+    return walk(scene, o, d, tmax, jnp.ones((n, 3), o.dtype), jnp.ones((n,), bool), key=key,
+                index=index, max_depth=max_depth, emission=True, direct=direct)
+
+
+def fixed_radius_estimate(
+    scene: SceneArrays,
+    vp: VisiblePoints,
+    photons: Photons,
+    member: Bool[Array, " M"],
+    radius: Float[Array, " Q"],
+    *,
+    kernel: str,
+    shape: float,
+    cos_min: float = 0.8,
+    weighted: bool = True,
+) -> Float[Array, "Q 3"]:
+    """The estimate over *all* photons within each point's radius (no bound on their number:
+    ``jaxray.photons.grid.accumulate``), for rendering, where nothing is differentiated.
+    ``weighted=False`` returns instead the number of photons passing the back-face term within
+    the radius (in every channel), the pilot density's count."""
+    K = get_kernel(kernel)
+    m = photons.position.shape[0]
+    valid = photons.valid & member
+    grid = build_grid(photons.position, valid, jnp.max(radius), table_size=table_size(m))
+    n_f = facing_normal(vp.normal, vp.wo)
+    s_arr = jnp.asarray(shape, photons.position.dtype)
+
+    def contribution(qd, idx, d2):
+        nq, ng, wo, mat, beta, r = qd
+        wi = photons.wi[idx]
+        ok = (wi @ nq > 0) & (jnp.abs(photons.normal[idx] @ nq) >= cos_min) & (d2 < r * r)
+        if not weighted:
+            return jnp.broadcast_to(ok[:, None], (idx.shape[0], 3)).astype(beta.dtype)
+        st, tt = coordinate_system(ng)
+        kind, tables = _bsdf(scene, mat)
+        wo_l = to_local(wo, st, tt, ng)
+        wi_l = jax.vmap(lambda w: to_local(w, st, tt, ng))(wi)
+        f_cos = jax.vmap(lambda w: _dispatch(kind, tables, "eval", wo_l, w))(wi_l)
+        f = safe_div(f_cos, jnp.abs(wi_l[:, 2:3]))
+        w = jnp.where(ok, evaluate(K, d2, r, s_arr), 0.0)
+        return w[:, None] * f * photons.power[idx] * beta
+
+    qd = (n_f, vp.normal, vp.wo, vp.material, vp.beta, radius)
+    sums, _ = accumulate(grid, vp.position, radius, contribution, query_data=qd)
+    return jnp.where(vp.found[:, None], sums, 0.0)
+
+
 def view_problem(
     scene: SceneArrays,
     photons: Photons,
@@ -224,11 +280,7 @@ def view_problem(
     neighbours there (``gather_radius``: one radius per map). Jittable; the result is a constant
     of any fit."""
     cam = scene.camera
-    n = cam.width * cam.height * spp
-    index = jnp.arange(n, dtype=jnp.int32)
-    o, d, tmax = _camera_rays(scene, key, index, spp)
-    vp = walk(scene, o, d, tmax, jnp.ones((n, 3), o.dtype), jnp.ones((n,), bool), key=key,
-              index=index, max_depth=max_depth, emission=True, direct=direct)
+    vp = camera_points(scene, key=key, spp=spp, max_depth=max_depth, direct=direct)
     members = map_members(photons, layout, direct)
     maps = tuple(
         gather_map(scene, vp, photons, mem, gather_radius=R, k=k, cos_min=cos_min)
@@ -280,16 +332,16 @@ class AdaptiveRadius(eqx.Module):
     alpha: Float[Array, ""]
 
     def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
-        out = []
-        for i, mp in enumerate(problem.maps):
-            rho = mp.density()
-            has = rho > 0
-            log_rho = jnp.log(jnp.where(has, rho, 1.0))
-            n_has = jnp.maximum(jnp.sum(has), 1)
-            log_g = jnp.sum(jnp.where(has, log_rho, 0.0)) / n_has
-            log_r = self.log_radius[i] - self.alpha * jnp.where(has, log_rho - log_g, 0.0)
-            out.append(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))))
-        return tuple(out)
+        return tuple(self.radius_from_density(i, mp.density()) for i, mp in enumerate(problem.maps))
+
+    def radius_from_density(self, i: int, rho: Float[Array, " Q"]) -> Float[Array, " Q"]:
+        """Map ``i``'s radius at points of pilot density ``rho`` (photons per unit area)."""
+        has = rho > 0
+        log_rho = jnp.log(jnp.where(has, rho, 1.0))
+        n_has = jnp.maximum(jnp.sum(has), 1)
+        log_g = jnp.sum(jnp.where(has, log_rho, 0.0)) / n_has
+        log_r = self.log_radius[i] - self.alpha * jnp.where(has, log_rho - log_g, 0.0)
+        return jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX)))
 
     def describe(self) -> dict:
         return {

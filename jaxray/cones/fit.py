@@ -54,6 +54,10 @@ class FitResult:
     #: Some fitted radius reached a view's gather radius (the neighbour lists hold nothing beyond
     #: it): gather again with a larger radius and refit.
     at_gather_radius: bool
+    #: Fraction of the camera samples whose k-th neighbour lies inside the fitted kernel support
+    #: while more photons were within the gather radius: their sums are truncated (gather again
+    #: with a larger ``k``).
+    truncated_fraction: float
 
     def params(self) -> dict:
         return dict(self.model.describe(), kernel=self.kernel, shape=self.shape)
@@ -68,6 +72,7 @@ class FitResult:
             "converged": self.converged,
             "time_s": self.time_s,
             "at_gather_radius": self.at_gather_radius,
+            "truncated_fraction": self.truncated_fraction,
         }
 
 
@@ -225,7 +230,20 @@ def fit_radius(
         converged=bool(sol.result == optx.RESULTS.successful),
         time_s=elapsed,
         at_gather_radius=at_edge,
+        truncated_fraction=truncated_fraction(problems, fitted),
     )
+
+
+def truncated_fraction(problems: Sequence[ConeProblem], model) -> float:
+    """Fraction of (sample, map) pairs whose neighbour list is full before the kernel's edge."""
+    bad = tot = 0
+    for p in problems:
+        for r, mp in zip(model.radii(p), p.maps, strict=True):
+            d_k = np.asarray(mp.dist2[:, -1])
+            r = np.minimum(np.asarray(r), float(mp.gather_radius))
+            bad += int(np.sum(np.asarray(mp.overflow) & (d_k < r * r)))
+            tot += int(np.sum(np.asarray(mp.count) > 0))
+    return bad / max(tot, 1)
 
 
 def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: float = 0.0):
@@ -430,7 +448,7 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
     heur = [0.05 * bsphere] if n_maps == 1 else [0.0125 * bsphere, 0.05 * bsphere]
     r0 = list(cfg.radius) if cfg.radius else heur
     r0 = r0 * n_maps if len(r0) == 1 else r0
-    R = cfg.gather_radius or 4.0 * max(r0)
+    R = cfg.gather_radius or 3.0 * max(r0)
     refs = {k: [render(s, spp=cfg.reference_spp, seed=cfg.reference_seed, integrator="path",
                        progress=False).image for s in v] for k, v in scenes.items()}
     emitted = {k: [render(s.replace(integrator=IntegratorSettings(type="path", max_depth=1)),
@@ -438,31 +456,36 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
                    for s in v] for k, v in scenes.items()}
     trace = jax.jit(lambda a, key: trace_photons(a, key=key, num_photons=cfg.num_photons,
                                                  max_depth=cfg.max_depth))
-    problem = jax.jit(lambda a, ph, key, R: view_problem(
-        a, ph, key=key, spp=cfg.spp, max_depth=cfg.max_depth, gather_radius=(R,) * n_maps, k=cfg.k,
-        layout=cfg.maps, direct=cfg.direct))
     t0 = time.perf_counter()
     photons = trace(a0, jax.random.key(cfg.photon_seed))
     fresh = trace(a0, jax.random.key(cfg.fresh_photon_seed))
     model = model_for(cfg.model, n_maps, r0, cfg.alpha)
     regathers = 0
+    k = cfg.k
     while True:
-        probs = {k: [problem(a, photons, jax.random.key(100 + i), R) for i, a in enumerate(v)]
-                 for k, v in arrays.items()}
+        problem = jax.jit(lambda a, ph, key, R, k=k: view_problem(
+            a, ph, key=key, spp=cfg.spp, max_depth=cfg.max_depth, gather_radius=(R,) * n_maps,
+            k=k, layout=cfg.maps, direct=cfg.direct))
+        probs = {s: [problem(a, photons, jax.random.key(100 + i), R) for i, a in enumerate(v)]
+                 for s, v in arrays.items()}
         weights = {k: [emitter_free_weights(p, e) for p, e in zip(v, emitted[k], strict=True)]
                    for k, v in probs.items()}
         res = fit_radius(probs["train"], refs["train"], model=model, kernel=cfg.kernel,
                          shape=cfg.shape, fit_shape=cfg.fit_shape, solver=cfg.solver,
                          max_steps=cfg.max_steps, weights=weights["train"])
-        if not res.at_gather_radius or regathers >= 3:
+        if regathers >= 4 or not (res.at_gather_radius or res.truncated_fraction > 0.01):
             break
-        R, model, regathers = 2.0 * R, res.model, regathers + 1
+        if res.at_gather_radius:
+            R = 2.0 * R
+        else:
+            k = 2 * k
+        model, regathers = res.model, regathers + 1
     total_s = time.perf_counter() - t0
     shape = res.shape
     heuristic = model_for("per_map" if n_maps == 2 else "global", n_maps, heur)
     k0 = get_kernel(cfg.kernel).shape if cfg.shape is None else cfg.shape
-    probs_fresh = {k: [problem(a, fresh, jax.random.key(200 + i), R) for i, a in enumerate(v)]
-                   for k, v in arrays.items()}
+    probs_fresh = {s: [problem(a, fresh, jax.random.key(200 + i), R) for i, a in enumerate(v)]
+                   for s, v in arrays.items()}
     evals = {}
     for split in ("train", "held_out"):
         for photon_set, ps in (("same_photons", probs), ("fresh_photons", probs_fresh)):
@@ -475,7 +498,7 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
             }
     overflow = float(np.mean([float(jnp.mean(mp.overflow)) for p in probs["train"]
                               for mp in p.maps]))
-    report = dict(res.to_json(), evaluation=evals, gather_radius=R, regathers=regathers,
+    report = dict(res.to_json(), evaluation=evals, gather_radius=R, k=k, regathers=regathers,
                   heuristic_radius=heur, neighbour_overflow_fraction=overflow,
                   photons_stored=int(photons.valid.sum()), photon_overflow=bool(photons.overflow),
                   total_time_s=total_s, config=dataclasses.asdict(cfg), source=source)

@@ -14,9 +14,10 @@ each with its own radius.
 The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map`` or
 ``adaptive`` with ``alpha``), or ``radius_file``, the ``fit.json`` that ``jaxray fit`` wrote (its
 kernel and shape are used too). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
-1.25 % (caustic) of the scene's bounding-sphere radius. Neighbours are gathered within
-``gather_radius`` (default twice the largest radius, the adaptive model's radii are clipped to it),
-at most ``k`` per point.
+1.25 % (caustic) of the scene's bounding-sphere radius. Rendering sums over *every* photon within
+the radius (``jaxray.photons.grid.accumulate``; only fits need bounded neighbour lists). The
+adaptive model's pilot density counts the photons within ``gather_radius`` (default twice the
+base radius), to which its radii are clipped.
 """
 
 from __future__ import annotations
@@ -32,10 +33,9 @@ from .._errors import SceneError
 from ..cones.estimate import (
     MAP_LAYOUTS,
     AdaptiveRadius,
-    GlobalRadius,
-    PerMapRadius,
-    problem_image,
-    view_problem,
+    camera_points,
+    fixed_radius_estimate,
+    map_members,
 )
 from ..cones.kernels import KERNELS
 from ..photons.maps import scene_diagonal
@@ -63,7 +63,6 @@ class ConeIntegrator(eqx.Module):
     max_depth: int = eqx.field(static=True)
     rr_depth: int = eqx.field(static=True)
     num_photons: int = eqx.field(static=True)
-    k: int = eqx.field(static=True)
     kernel: str = eqx.field(static=True)
     shape: float = eqx.field(static=True)
     #: Radii (one, or one per map); 0 = the heuristic default.
@@ -81,7 +80,6 @@ class ConeIntegrator(eqx.Module):
         max_depth: int = 6,
         rr_depth: int = 3,
         num_photons: int = 100_000,
-        k: int = 64,
         kernel: str = "gaussian",
         shape: float | None = None,
         radius=0.0,
@@ -113,10 +111,10 @@ class ConeIntegrator(eqx.Module):
         if model not in RADIUS_MODELS:
             raise ValueError(f"radius_model is {model!r}; expected one of {RADIUS_MODELS}")
         for name, v, lo in (("max_depth", max_depth, 1), ("num_photons", num_photons, 1),
-                            ("k", k, 1), ("rr_depth", rr_depth, 1)):
+                            ("rr_depth", rr_depth, 1)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} is {v!r}; expected an integer >= {lo}")
-        self.max_depth, self.rr_depth, self.num_photons, self.k = max_depth, rr_depth, num_photons, k
+        self.max_depth, self.rr_depth, self.num_photons = max_depth, rr_depth, num_photons
         self.kernel = kernel
         self.shape = float(KERNELS[kernel].shape if shape is None else shape)
         self.radius_model = model
@@ -149,7 +147,8 @@ class ConeIntegrator(eqx.Module):
     def radii(self, scene: SceneArrays) -> jax.Array:
         """Base radius per map (traced): the configured ones, heuristic defaults where 0."""
         bsphere = 0.5 * scene_diagonal(scene)
-        heur = [HEURISTIC_GLOBAL] if self.maps == "single" else [HEURISTIC_CAUSTIC, HEURISTIC_GLOBAL]
+        heur = ([HEURISTIC_GLOBAL] * self._n_maps() if self.radius_model == "global"
+                else [HEURISTIC_CAUSTIC, HEURISTIC_GLOBAL][-self._n_maps():])
         given = self.radius if len(self.radius) == self._n_maps() else self.radius * self._n_maps()
         return jnp.stack([jnp.where(g > 0, g, h * bsphere) for g, h in zip(given, heur, strict=True)])
 
@@ -160,16 +159,25 @@ class ConeIntegrator(eqx.Module):
         r = self.radii(scene)
         n = self._n_maps()
         if self.radius_model == "global":
-            model = GlobalRadius(jnp.log(r[0]))
             r = jnp.broadcast_to(r[0], (n,))
-        elif self.radius_model == "per_map":
-            model = PerMapRadius(jnp.log(r))
-        else:
-            model = AdaptiveRadius(jnp.log(r), jnp.asarray(self.alpha, r.dtype))
-        R = jnp.maximum(self.gather_radius, r) if self.gather_radius > 0 else 2.0 * r
-        problem = view_problem(scene, photons, key=k_view, spp=spp, max_depth=self.max_depth,
-                               gather_radius=tuple(R[i] for i in range(n)), k=self.k,
-                               layout=self.maps, direct=self.direct, cos_min=self.cos_min)
-        img = problem_image(problem, model, self.kernel, self.shape) * spp
+        vp = camera_points(scene, key=k_view, spp=spp, max_depth=self.max_depth,
+                           direct=self.direct)
+        q = vp.position.shape[0]
+        radiance = vp.radiance
+        for i, member in enumerate(map_members(photons, self.maps, self.direct)):
+            if self.radius_model == "adaptive":
+                R = jnp.maximum(self.gather_radius, r[i]) if self.gather_radius > 0 else 2.0 * r[i]
+                cnt = fixed_radius_estimate(scene, vp, photons, member, jnp.full((q,), R),
+                                            kernel=self.kernel, shape=self.shape,
+                                            cos_min=self.cos_min, weighted=False)[:, 0]
+                model = AdaptiveRadius(jnp.log(r), jnp.asarray(self.alpha, r.dtype))
+                rq = jnp.minimum(model.radius_from_density(i, cnt / (jnp.pi * R * R)), R)
+            else:
+                rq = jnp.full((q,), r[i])
+            radiance = radiance + fixed_radius_estimate(
+                scene, vp, photons, member, rq, kernel=self.kernel, shape=self.shape,
+                cos_min=self.cos_min)
+        img = jnp.mean(radiance.reshape(scene.camera.height, scene.camera.width, spp, 3), axis=2)
+        img = img * spp
         bad = ~jnp.isfinite(img)
         return jnp.where(bad, 0.0, img), jnp.sum(jnp.any(bad, axis=-1))
