@@ -30,10 +30,45 @@ def caustic_scene():
     return scene.replace(camera=dataclasses.replace(scene.camera, width=16, height=16))
 
 
-def test_caustic_converges_towards_path_traced_reference(caustic_scene):
-    ref = jaxray.render(
+@pytest.fixture(scope="module")
+def caustic_ref(caustic_scene):
+    return jaxray.render(
         caustic_scene, spp=2048, seed=11, integrator="path", spp_per_pass=256, progress=False
     ).image
+
+
+def _photon(scene, **params):
+    settings = IntegratorSettings(
+        type="photon", max_depth=8, spp_per_pass=8, params=tuple(sorted(params.items()))
+    )
+    return scene.replace(integrator=settings)
+
+
+def test_photon_integrator_caustic_map(caustic_scene, caustic_ref):
+    # Jensen's photon mapping on the same scene: the caustic map is traced and used.
+    kw = {"global_photons": 20_000, "indirect": "direct"}
+    result = jaxray.render(
+        _photon(caustic_scene, caustic_photons=20_000, **kw), spp=32, seed=4, progress=False
+    )
+    assert result.stats["skipped"] == [] and result.stats["caustic_stored"] > 0
+    err = relmse(result.image, caustic_ref)
+    assert err < 0.1, err
+    # The caustic map carries the focused light: with one caustic photon per pass the bright
+    # region (the caustic under the sphere) loses most of its light.
+    starved = jaxray.render(
+        _photon(caustic_scene, caustic_photons=1, **kw), spp=8, seed=4, progress=False
+    )
+    lum = caustic_ref.mean(-1)
+    bright = lum > 2.0 * np.median(lum)
+    ref_b = lum[bright].mean()
+    got_b = result.image.mean(-1)[bright].mean()
+    starved_b = starved.image.mean(-1)[bright].mean()
+    assert bright.sum() >= 2 and abs(got_b / ref_b - 1) < 0.3, (got_b, ref_b)
+    assert starved_b < 0.75 * got_b, (starved_b, got_b)
+
+
+def test_caustic_converges_towards_path_traced_reference(caustic_scene, caustic_ref):
+    ref = caustic_ref
     errors = {}
 
     def record(i, image, stats):
