@@ -244,10 +244,15 @@ PLANE_INTENSITY = 1.0
 
 
 def lit_plane(
-    width: int = 16, light=(0.0, 0.0, PLANE_LIGHT_HEIGHT), intensity=PLANE_INTENSITY
+    width: int = 16,
+    light=(0.0, 0.0, PLANE_LIGHT_HEIGHT),
+    intensity=PLANE_INTENSITY,
+    accel: str = "bvh",
 ) -> Scene:
     """Diffuse square z = 0 (half-size 1, front +z) lit head-on by a point light at height 4 and
-    seen from above through an orthographic camera (``max_depth=2``: direct light only)."""
+    seen from above through an orthographic camera (``max_depth=2``: direct light only). Two
+    triangles would get the brute-force structure under ``accel: auto``; the sweeps use the BVH
+    (``test_translation.py::test_brute_force_grazing_acne_at_scale_1e4`` covers brute)."""
     v, f = shp.rectangle()
     cam = shp.lookat((0, 0, 6.0), (0, 0, 0), (0, 1, 0))
     return Scene(
@@ -267,6 +272,7 @@ def lit_plane(
         ),
         integrator=IntegratorSettings(max_depth=2, rr_depth=2, spp_per_pass=8),
         spp=8,
+        accel=accel,
         source="<stress lit plane>",
     ).validate()
 

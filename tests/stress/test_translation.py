@@ -11,6 +11,8 @@ and from T ~ 1e4 the radius-1 furnace loses energy because shadow rays end at
 ``1 - SHADOW_EPSILON`` of the segment while the light sample is not offset off the emitter.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -78,6 +80,24 @@ def test_offset_is_a_fixed_number_of_float_spacings():
     np.testing.assert_allclose(q[~big], (p + n * side / 65536.0)[~big], rtol=1e-6, atol=1e-12)
     moved = np.sum((q.astype(np.float64) - p) * n, axis=1) * side[:, 0]
     assert np.all(moved > 0)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "BUG jaxray/accel/brute.py (the structure accel 'auto' picks for <= 64 triangles): the "
+        "grazing-lit plane scaled by 1e4 shows acne (measured 69-70 of 256 pixels darker than 0.9 "
+        "of the analytic value, min ratio 0.62-0.75) where the BVH, with the same spawn offsets, "
+        "shows none (cause not localized: brute's triangle test differs from the BVH's, it "
+        "projects every vertex into each ray's sheared frame). Near z = 0 the W&B offset is its "
+        "1/65536 floor, so the triangle test's own error decides."
+    ),
+)
+def test_brute_force_grazing_acne_at_scale_1e4(references):
+    case = SCENE_CASES["lit_plane_grazing"]
+    brute = dataclasses.replace(case, build=lambda: case.build().replace(accel="brute"))
+    m = run_scene_case(brute, scale=1e4)
+    assert m["ok"], {k: v for k, v in m.items() if k != "_image"}
 
 
 @pytest.mark.slow  # one extra compile (~10-30 s on a loaded 2-core machine)
