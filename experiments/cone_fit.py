@@ -27,7 +27,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxray.cones.cache import build_cache, cached_view
-from jaxray.cones.estimate import AdaptiveRadius, GlobalRadius, problem_image, view_problem
+from jaxray.cones.estimate import (
+    AdaptiveRadius,
+    GlobalRadius,
+    camera_points,
+    fixed_radius_estimate,
+    problem_image,
+    view_problem,
+)
 from jaxray.cones.fit import emitter_free_weights, fit_radius, model_for, mse
 from jaxray.cones.kernels import KERNELS
 from jaxray.io import write_json
@@ -65,7 +72,7 @@ def main(argv=None):
     ap.add_argument("--spp", type=int, default=4, help="camera samples per pixel of the views")
     ap.add_argument("--ref-spp", type=int, default=512)
     ap.add_argument("--photons", type=int, nargs="+", default=[10000, 40000])
-    ap.add_argument("--k", type=int, default=128)
+    ap.add_argument("--k", type=int, default=256)
     ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")
     args = ap.parse_args(argv)
     out = {"machine": {"python": platform.python_version(), "jax": jax.__version__,
@@ -100,7 +107,7 @@ def main(argv=None):
         w_train = emitter_free_weights(p_train, emitted["train"])
         w_test = emitter_free_weights(p_test, emitted["held_out"])
         row = {"photons": n, "stored": int(ph.valid.sum()),
-               "neighbour_overflow": float(jnp.mean(p_train.maps[0].overflow))}
+               "neighbour_overflow_within_R": float(jnp.mean(p_train.maps[0].overflow))}
         heuristics = {"mitsuba_5pct": model_for("global", 1, r_heur), "knn50": knn_model(p_test)}
         for name, m in heuristics.items():
             row[name] = mse([p_test], [refs["held_out"]], m, "gaussian", 4.0, [w_test])
@@ -119,21 +126,31 @@ def main(argv=None):
         print({k: v for k, v in row.items() if not k.endswith("_fit")})
     out["radii"] = sweep
 
-    # 1. kernels at equal photons and radius (the first photon count, heuristic radius)
+    # 1. kernels at equal photons and radius (the first photon count, heuristic radius), summed
+    #    over every photon within the radius (no neighbour bound)
     trace, gather = problem_fn(args.photons[0])
     ph = trace(arrays["train"], jax.random.key(1))
     p = gather(arrays["held_out"], ph, jax.random.key(4))
     w = emitter_free_weights(p, emitted["held_out"])
+    m = w > 0
+    a = arrays["held_out"]
+
+    def kernel_image(a, ph, key, name, shape):
+        vp = camera_points(a, key=key, spp=args.spp, max_depth=6, direct=False)
+        q = vp.position.shape[0]
+        rad = vp.radiance + fixed_radius_estimate(a, vp, ph, ph.valid, jnp.full((q,), r_heur),
+                                                  kernel=name, shape=shape)
+        return jnp.mean(rad.reshape(args.size, args.size, args.spp, 3), axis=2)
+
+    kernel_image = jax.jit(kernel_image, static_argnames=("name", "shape"))
     kern = {}
     imgs = {}
+    ref = refs["held_out"]
     for name, K in KERNELS.items():
-        img = np.asarray(problem_image(p, GlobalRadius(jnp.log(jnp.asarray(r_heur))), name,
-                                       K.shape))
-        e = mse([p], [refs["held_out"]], GlobalRadius(jnp.log(jnp.asarray(r_heur))), name,
-                K.shape, [w])
-        m = w > 0
-        kern[name] = {"mse": e, "psnr": float(10 * np.log10(refs["held_out"][m].max() ** 2 / e)),
-                      "mean_ratio": float(img[m].mean() / refs["held_out"][m].mean())}
+        img = np.asarray(kernel_image(a, ph, jax.random.key(4), name, K.shape))
+        e = float(np.mean((img - ref)[m] ** 2))
+        kern[name] = {"mse": e, "psnr": float(10 * np.log10(ref[m].max() ** 2 / e)),
+                      "mean_ratio": float(img[m].mean() / ref[m].mean())}
         imgs[name] = img
     out["kernels"] = kern
     print(kern)
@@ -148,9 +165,7 @@ def main(argv=None):
     cache = jax.block_until_ready(cache_fn(ph))
     build_s = time.perf_counter() - t
     cview = jax.jit(lambda a, c, key: cached_view(a, c, key=key, spp=args.spp, max_depth=6))
-    dview = jax.jit(lambda a, ph, key: problem_image(
-        view_problem(a, ph, key=key, spp=args.spp, max_depth=6, gather_radius=(r_heur,), k=args.k),
-        GlobalRadius(jnp.log(jnp.asarray(r_heur))), "gaussian", 4.0))
+    dview = jax.jit(lambda a, ph, key: kernel_image(a, ph, key, "gaussian", 4.0))
     orbit = []
     for i in range(args.orbit):
         ang = np.radians(-25 + 50 * i / max(args.orbit - 1, 1))

@@ -462,6 +462,7 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
     model = model_for(cfg.model, n_maps, r0, cfg.alpha)
     regathers = 0
     k = cfg.k
+    rounds = []
     while True:
         problem = jax.jit(lambda a, ph, key, R, k=k: view_problem(
             a, ph, key=key, spp=cfg.spp, max_depth=cfg.max_depth, gather_radius=(R,) * n_maps,
@@ -473,6 +474,7 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
         res = fit_radius(probs["train"], refs["train"], model=model, kernel=cfg.kernel,
                          shape=cfg.shape, fit_shape=cfg.fit_shape, solver=cfg.solver,
                          max_steps=cfg.max_steps, weights=weights["train"])
+        rounds.append(res.to_json())
         if regathers >= 4 or not (res.at_gather_radius or res.truncated_fraction > 0.01):
             break
         if res.at_gather_radius:
@@ -498,7 +500,9 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
             }
     overflow = float(np.mean([float(jnp.mean(mp.overflow)) for p in probs["train"]
                               for mp in p.maps]))
-    report = dict(res.to_json(), evaluation=evals, gather_radius=R, k=k, regathers=regathers,
+    # the first round's starting MSE: the heuristic (or configured) radius
+    report = dict(res.to_json(), initial_mse=rounds[0]["initial_mse"], rounds=rounds,
+                  evaluation=evals, gather_radius=R, k=k, regathers=regathers,
                   heuristic_radius=heur, neighbour_overflow_fraction=overflow,
                   photons_stored=int(photons.valid.sum()), photon_overflow=bool(photons.overflow),
                   total_time_s=total_s, config=dataclasses.asdict(cfg), source=source)
