@@ -209,3 +209,32 @@ def test_area_lights_shade_the_cornell_box(cbox):
 def test_bad_mode_is_a_scene_error(cbox):
     with pytest.raises(jaxray.SceneError, match="mode"):
         jaxray.render(cbox.replace(integrator=raycast("shiny")), spp=1, progress=False)
+
+
+@pytest.mark.parametrize("integrator", ["raycast", "zbuffer"])
+def test_grazing_scene_is_finite_under_debug_nans(integrator):
+    """Camera nearly in the plane, light 0.05 degrees above it, a highlight with a huge exponent
+    and a miss-heavy image: no NaN/Inf (jax_debug_nans) and no non-finite sample."""
+    v, f = grid_plane(4, half=5.0)
+    to_world = shp.lookat((0.0, -5.0, 1e-3), (0.0, 5.0, 0.0), (0.0, 0.0, 1.0))
+    scene = Scene(
+        shapes=(Shape("plane", v, f, "white"),),
+        materials={"white": Material(reflectance=(0.6,) * 3)},
+        camera=Camera(to_world=to_world, fov=60.0, width=16, height=16, near_clip=1e-4,
+                      far_clip=100.0),
+        point_lights=(PointLight((0.0, 5.0, 5.0 * np.tan(np.radians(0.05))), (4.0,) * 3),),
+        integrator=IntegratorSettings(type=integrator, params=(("exponent", 1e5), ("mode", "phong"),
+                                                               ("specular", 1.0))),
+        spp=2,
+        accel="brute",
+        source="<grazing>",
+    ).validate()
+    arrays, _ = scene_arrays(scene)
+    prev = jax.config.jax_debug_nans
+    jax.config.update("jax_debug_nans", True)
+    try:
+        r = jaxray.render(scene, arrays=arrays, progress=False)
+    finally:
+        jax.config.update("jax_debug_nans", prev)
+    assert r.stats["nonfinite_samples"] == 0
+    assert np.isfinite(r.image).all() and r.image.max() > 0
