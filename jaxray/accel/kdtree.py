@@ -370,9 +370,7 @@ class Lanes(NamedTuple):
     t0: jax.Array  # (P,) ray-parameter interval of the current node (conservative)
     t1: jax.Array
     sp: jax.Array
-    st_ref: jax.Array  # (P, S)
-    st_t0: jax.Array  # (P, S)
-    st_t1: jax.Array  # (P, S)
+    stack: jax.Array  # (P, S, W): entries (ref bit-cast, t0[, t1]), one row per push/pop
     o: tuple  # 3 x (P,)
     d: tuple
     inv_d: tuple
@@ -456,10 +454,14 @@ def kd_children(rec, ln, tlim, idt, empty):
     )
 
 
-def traverse_tree(acc, children_fn, origins, directions, tmax=None, active=None, *, any_hit=False):
+def traverse_tree(
+    acc, children_fn, origins, directions, tmax=None, active=None, *, any_hit=False, with_t1=True
+):
     """Persistent-lane traversal of a tree whose node visit is ``children_fn(rec, lanes, tlim, idt,
     empty) -> [Child]`` (front to back). ``acc`` has ``nodes, tris, bounds, root`` arrays and the
-    static ``leaf_size, leaf_bits, stack_size, lanes, leaf_lanes, node_steps``."""
+    static ``leaf_size, leaf_bits, stack_size, lanes, leaf_lanes, node_steps``. ``with_t1=False``:
+    the node visit does not use the interval's end (box-tested children), which is then not
+    stacked."""
     o_all, d_all, tm_all, act = _prepare(acc, origins, directions, tmax, active)
     dt = o_all.dtype
     idt = jnp.int64 if dt == jnp.float64 else jnp.int32
@@ -498,12 +500,14 @@ def traverse_tree(acc, children_fn, origins, directions, tmax=None, active=None,
 
     def pop(ln: Lanes, mask):
         has = ln.sp > 0
-        i = jnp.maximum(ln.sp - 1, 0)[:, None]
-        top = lambda a: jnp.take_along_axis(a, i, 1)[:, 0]
+        i = jnp.maximum(ln.sp - 1, 0)[:, None, None]
+        e = jnp.take_along_axis(ln.stack, i, 1)[:, 0]  # (P, W): one gather of the top entry
         return ln._replace(
-            cur=jnp.where(mask, jnp.where(has, top(ln.st_ref), DONE), ln.cur),
-            t0=jnp.where(mask & has, top(ln.st_t0), ln.t0),
-            t1=jnp.where(mask & has, top(ln.st_t1), ln.t1),
+            cur=jnp.where(
+                mask, jnp.where(has, lax.bitcast_convert_type(e[:, 0], idt), DONE), ln.cur
+            ),
+            t0=jnp.where(mask & has, e[:, 1], ln.t0),
+            t1=jnp.where(mask & has, e[:, 2], ln.t1) if with_t1 else ln.t1,
             sp=jnp.where(mask & has, ln.sp - 1, ln.sp),
         )
 
@@ -624,9 +628,7 @@ def traverse_tree(acc, children_fn, origins, directions, tmax=None, active=None,
             t0=put(ln.t0, tn),
             t1=put(ln.t1, tf),
             sp=put(ln.sp, jnp.zeros((K,), jnp.int32)),
-            st_ref=ln.st_ref,
-            st_t0=ln.st_t0,
-            st_t1=ln.st_t1,
+            stack=ln.stack,
             o=put3(ln.o, o),
             d=put3(ln.d, d),
             inv_d=put3(ln.inv_d, sl.inv_d),
@@ -662,18 +664,18 @@ def traverse_tree(acc, children_fn, origins, directions, tmax=None, active=None,
             t0 = jnp.where(take, kids[j].t0, t0)
             t1 = jnp.where(take, kids[j].t1, t1)
             found = found | ok[j]
-        sp, st_ref, st_t0, st_t1 = ln.sp, ln.st_ref, ln.st_t0, ln.st_t1
+        sp, stack = ln.sp, ln.stack
         before = [jnp.zeros((P,), bool)]
         for j in range(1, C):
             before.append(before[-1] | ok[j - 1])
         for j in reversed(range(1, C)):
             push = ok[j] & before[j]
             at = (lane_ix, jnp.where(push, sp, S))
-            st_ref = st_ref.at[at].set(kids[j].ref.astype(idt), mode="drop")
-            st_t0 = st_t0.at[at].set(kids[j].t0, mode="drop")
-            st_t1 = st_t1.at[at].set(kids[j].t1, mode="drop")
+            cols = [lax.bitcast_convert_type(kids[j].ref.astype(idt), dt), kids[j].t0]
+            cols += [kids[j].t1] if with_t1 else []
+            stack = stack.at[at].set(jnp.stack(cols, -1), mode="drop")
             sp = sp + push
-        ln = ln._replace(cur=cur, t0=t0, t1=t1, sp=sp, st_ref=st_ref, st_t0=st_t0, st_t1=st_t1)
+        ln = ln._replace(cur=cur, t0=t0, t1=t1, sp=sp, stack=stack)
         return pop(ln, is_inner & ~found)
 
     def step(st):
@@ -693,9 +695,7 @@ def traverse_tree(acc, children_fn, origins, directions, tmax=None, active=None,
         t0=zf,
         t1=zf,
         sp=jnp.zeros((P,), jnp.int32),
-        st_ref=jnp.zeros((P, S), idt),
-        st_t0=jnp.zeros((P, S), dt),
-        st_t1=jnp.zeros((P, S), dt),
+        stack=jnp.zeros((P, S, 3 if with_t1 else 2), dt),
         o=(zf, zf, zf),
         d=(zf, zf, zf),
         inv_d=(zf + 1, zf + 1, zf + 1),

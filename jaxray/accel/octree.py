@@ -219,10 +219,14 @@ class Octree(AbstractAccel):
         return int(self.nodes.nbytes + self.tris.nbytes + self.bounds.nbytes + self.root.nbytes)
 
     def intersect(self, origins, directions, tmax=None, active=None) -> Hits:
-        return traverse_tree(self, octree_children, origins, directions, tmax, active)
+        return traverse_tree(
+            self, octree_children, origins, directions, tmax, active, with_t1=False
+        )
 
     def occluded(self, origins, directions, tmax, active=None):
-        return traverse_tree(self, octree_children, origins, directions, tmax, active, any_hit=True)
+        return traverse_tree(
+            self, octree_children, origins, directions, tmax, active, any_hit=True, with_t1=False
+        )
 
 
 def build_octree(
