@@ -33,11 +33,17 @@ bvh8 ~0.4x the binary BVH's rays/s. The loop's iteration count is set by the lea
 shorten it, while every node phase costs more per lane. They are kept as structures for the
 study and for accelerators, where the trade may differ.
 
+Other structures with the same leaf and stack layout reuse the loop through two hooks:
+``node_phase(ln, ctx)`` replaces the node phase (``binary_node_phase`` with another
+``child_test`` covers any two-child node test, e.g. the HBVH's box/sphere nodes), and
+``lane_extras(o, d)`` adds per-lane ray fields (``ln.extra``) set at refill.
+
 Shapes are static; the number of active rays is dynamic. Never differentiate through this
 (integer ``while_loop`` code): inputs pass through ``stop_gradient``.
 """
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -62,6 +68,19 @@ class _Lanes(NamedTuple):
     tbest: jax.Array  # (P,)
     prim: jax.Array  # (P,)  original face id, BIG if none
     row: jax.Array  # (P,) leaf-order triangle row of the best hit
+    extra: Any  # pytree of (P, ...) per-lane fields from ``lane_extras`` (``()`` without)
+
+
+class NodeCtx(NamedTuple):
+    """What a node phase needs besides the lanes (all static but ``nodes``/``lane_ix``)."""
+
+    nodes: jax.Array  # (n_rows, C) node rows
+    n_inner: int  # inner rows; a ref == n_inner is DONE
+    lane_ix: jax.Array  # (P,) arange
+    stack_size: int
+    width: int  # children per row (``bvh.width``; 2 for binary rows)
+    idt: Any  # int dtype of refs (bit-cast from the float rows)
+    scale: float  # far_scale(nodes.dtype): conservative slab/interval exit factor
 
 
 class _State(NamedTuple):
@@ -94,9 +113,25 @@ def _prepare(bvh, origins, directions, tmax, active):
     return o, d, tm, act
 
 
-def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False, with_count=False):
+def traverse(
+    bvh,
+    origins,
+    directions,
+    tmax=None,
+    active=None,
+    *,
+    any_hit=False,
+    with_count=False,
+    node_phase: Callable | None = None,
+    lane_extras: Callable | None = None,
+):
     """Closest hit (``Hits``) or any hit ((R,) bool). ``with_count`` also returns the number of
-    while-loop iterations (for profiling)."""
+    while-loop iterations (for profiling).
+
+    ``node_phase(ln, ctx: NodeCtx) -> ln`` replaces the node phase (default: ``binary_node_phase``,
+    or ``wide_node_phase`` when ``bvh.width > 2``); it must only move lanes at an inner node
+    (``0 <= cur < n_inner``). ``lane_extras(o, d) -> pytree`` of per-ray arrays with the leading
+    dimension of the (K, 3) ``o``/``d`` it gets at refill: stored per lane in ``ln.extra``."""
     o_all, d_all, tm_all, act = _prepare(bvh, origins, directions, tmax, active)
     dt = o_all.dtype
     idt = jnp.int64 if dt == jnp.float64 else jnp.int32
@@ -163,7 +198,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
                 found_k = found_k | (ok & (t < tmx) & (jj < count) & live)
             found = jnp.zeros((P,), bool).at[back].set(found_k, mode="drop")
             ln = ln._replace(prim=jnp.where(found, 0, ln.prim))
-            ln = _pop(ln, sel & ~found)
+            ln = pop(ln, sel & ~found, DONE)
             return ln._replace(cur=jnp.where(found, DONE, ln.cur))
         tb = g(ln.tbest)
         tmin = jnp.full((K,), jnp.inf, dt)
@@ -196,13 +231,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             prim=ln.prim.at[bidx].set(pmin, mode="drop"),
             row=ln.row.at[bidx].set(rmin, mode="drop"),
         )
-        return _pop(ln, sel)
-
-    def _pop(ln: _Lanes, mask):
-        has = ln.sp > 0
-        top = jnp.take_along_axis(ln.stack, jnp.maximum(ln.sp - 1, 0)[:, None], 1)[:, 0]
-        cur = jnp.where(mask, jnp.where(has, top, DONE), ln.cur)
-        return ln._replace(cur=cur, sp=jnp.where(mask & has, ln.sp - 1, ln.sp))
+        return pop(ln, sel, DONE)
 
     def refill(st: _State):
         ln = st.lanes
@@ -239,6 +268,7 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         fr = jax.vmap(ray_frame)(o, d)
         put = lambda old, new: old.at[idx].set(new.astype(old.dtype), mode="drop")
         put3 = lambda old, new: tuple(put(old[c], new[:, c]) for c in range(3))
+        extra = ln.extra if lane_extras is None else jax.tree.map(put, ln.extra, lane_extras(o, d))
         ln = _Lanes(
             rid=put(jnp.where(fin, -1, ln.rid), rid_s),
             cur=put(ln.cur, jnp.zeros((K,), idt)),
@@ -252,94 +282,20 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
             tbest=put(ln.tbest, tm),
             prim=put(ln.prim, jnp.full((K,), BIG, idt)),
             row=ln.row,
+            extra=extra,
         )
         return _State(ln, st.head + n_take, st.iters, out_t, out_prim, out_uv)
 
-    def node_phase(ln: _Lanes):
-        is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
-        nidx = jnp.where(is_inner, ln.cur, 0)
-        rec = nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 16): one contiguous row
-        refs = lax.bitcast_convert_type(rec[:, 12:14], idt)
-        box = lambda c0: [rec[:, c0 + c] for c in range(3)]
-        scale = far_scale(nodes.dtype)
-        hit_a, tn_a = intersect_aabb_soa(ln.o, ln.inv_d, box(0), box(3), ln.tbest, scale)
-        hit_b, tn_b = intersect_aabb_soa(ln.o, ln.inv_d, box(6), box(9), ln.tbest, scale)
-        # one decision per lane (0 none, 1 a, 2 b, 3 both a first, 4 both b first), materialised
-        # by a scatter so the slab tests are not re-fused into every consumer
-        code = jnp.where(
-            hit_a & hit_b,
-            jnp.where(tn_a <= tn_b, 3, 4),
-            jnp.where(hit_a, 1, jnp.where(hit_b, 2, 0)),
-        )
-        code = jnp.where(is_inner, code, 0).astype(jnp.int32)
-        code = jnp.zeros((P + 1,), jnp.int32).at[lane_ix].set(code)[:P]
-        hit_a = (code == 1) | (code == 3) | (code == 4)
-        hit_b = (code == 2) | (code >= 3)
-        a_first = code != 4
-        near = jnp.where(a_first, refs[:, 0], refs[:, 1])
-        far = jnp.where(a_first, refs[:, 1], refs[:, 0])
-        both = code >= 3
-        push = both
-        stack = ln.stack.at[lane_ix, jnp.where(push, ln.sp, S)].set(far, mode="drop")
-        one = jnp.where(hit_a, refs[:, 0], refs[:, 1])
-        nxt = jnp.where(both, near, one)
-        none = is_inner & ~(hit_a | hit_b)
-        ln = ln._replace(stack=stack, sp=ln.sp + push, cur=jnp.where(is_inner & ~none, nxt, ln.cur))
-        return _pop(ln, none)
-
     W = getattr(bvh, "width", 2)
-
-    def wide_node_phase(ln: _Lanes):
-        # W children per row: test all W boxes as one elementwise chain per child, materialise
-        # the W entry distances (inf = miss) by one scatter, then order the hits by a sorting
-        # network: go to the nearest, push the others farthest first (so the nearest pops next)
-        is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
-        nidx = jnp.where(is_inner, ln.cur, 0)
-        rec = nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 8W)
-        refs = lax.bitcast_convert_type(rec[:, 6 * W : 7 * W], idt)
-        scale = far_scale(nodes.dtype)
-        keys = []
-        for j in range(W):
-            lo = [rec[:, c * W + j] for c in range(3)]
-            hi = [rec[:, (3 + c) * W + j] for c in range(3)]
-            hit, tn = intersect_aabb_soa(ln.o, ln.inv_d, lo, hi, ln.tbest, scale)
-            keys.append(jnp.where(hit & is_inner, tn, jnp.inf))
-        keys = jnp.zeros((P + 1, W), dt).at[lane_ix].set(jnp.stack(keys, -1))[:P]
-        ks = [keys[:, j] for j in range(W)]
-        rs = [refs[:, j] for j in range(W)]
-        for a, b in _SORT_NETWORKS[W]:
-            swap = ks[b] < ks[a]
-            ks[a], ks[b] = jnp.where(swap, ks[b], ks[a]), jnp.where(swap, ks[a], ks[b])
-            rs[a], rs[b] = jnp.where(swap, rs[b], rs[a]), jnp.where(swap, rs[a], rs[b])
-        n_hit = sum((k < jnp.inf).astype(jnp.int32) for k in ks)
-        # push sorted children n_hit-1 .. 1 at sp, sp+1, ... (entry i holds child n_hit-1-i) in
-        # one scatter; entries past n_hit-1 go to the out-of-range column S and are dropped
-        push, col = [], []
-        for i in range(W - 1):
-            child = rs[W - 1]
-            for j in range(W - 2, 0, -1):
-                child = jnp.where(n_hit - 1 - i == j, rs[j], child)
-            push.append(child)
-            col.append(jnp.where(is_inner & (i < n_hit - 1), ln.sp + i, S))
-        stack = ln.stack.at[lane_ix[:, None], jnp.stack(col, -1)].set(
-            jnp.stack(push, -1), mode="drop"
-        )
-        pushed = jnp.where(is_inner, jnp.maximum(n_hit - 1, 0), 0)
-        none = is_inner & (n_hit == 0)
-        ln = ln._replace(
-            stack=stack,
-            sp=ln.sp + pushed,
-            cur=jnp.where(is_inner & ~none, rs[0], ln.cur),
-        )
-        return _pop(ln, none)
-
-    inner_phase = node_phase if W == 2 else wide_node_phase
+    if node_phase is None:
+        node_phase = binary_node_phase if W == 2 else wide_node_phase
+    ctx = NodeCtx(nodes, n_inner, lane_ix, S, W, idt, far_scale(nodes.dtype))
 
     def step(st: _State):
         st = st._replace(lanes=leaf_phase(st.lanes))
         st = refill(st)
         for _ in range(bvh.node_steps):
-            st = st._replace(lanes=inner_phase(st.lanes))
+            st = st._replace(lanes=node_phase(st.lanes, ctx))
         return st
 
     def body(st):
@@ -364,7 +320,11 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
         tbest=zf,
         prim=jnp.full((P,), BIG, idt),
         row=jnp.zeros((P,), idt),
+        extra=(),
     )
+    if lane_extras is not None:  # idle lanes' values are never used: ones keep them finite
+        shapes = jax.eval_shape(lane_extras, jnp.zeros((P, 3), dt), jnp.ones((P, 3), dt))
+        lanes0 = lanes0._replace(extra=jax.tree.map(lambda a: jnp.ones(a.shape, a.dtype), shapes))
     if any_hit:
         out0 = (jnp.zeros((R,), bool), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
     else:
@@ -372,6 +332,104 @@ def traverse(bvh, origins, directions, tmax=None, active=None, *, any_hit=False,
     st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), jnp.int32(0), *out0))
     out = st.out_t if any_hit else _finish(tris, o_all, d_all, st.out_t, st.out_prim, st.out_uv)
     return (out, st.iters) if with_count else out
+
+
+def pop(ln: _Lanes, mask, done):
+    """Lanes in ``mask`` continue at their stack top, or are ``done`` when the stack is empty."""
+    has = ln.sp > 0
+    top = jnp.take_along_axis(ln.stack, jnp.maximum(ln.sp - 1, 0)[:, None], 1)[:, 0]
+    cur = jnp.where(mask, jnp.where(has, top, done), ln.cur)
+    return ln._replace(cur=cur, sp=jnp.where(mask & has, ln.sp - 1, ln.sp))
+
+
+def box_children(rec, ln: _Lanes, ctx: NodeCtx):
+    """Slab tests of the two child boxes of the BVH's 16-column rows (``lo_a, hi_a, lo_b, hi_b``):
+    ``(hit_a, t_entry_a, hit_b, t_entry_b)``."""
+    box = lambda c0: [rec[:, c0 + c] for c in range(3)]
+    hit_a, tn_a = intersect_aabb_soa(ln.o, ln.inv_d, box(0), box(3), ln.tbest, ctx.scale)
+    hit_b, tn_b = intersect_aabb_soa(ln.o, ln.inv_d, box(6), box(9), ln.tbest, ctx.scale)
+    return hit_a, tn_a, hit_b, tn_b
+
+
+def binary_node_phase(ln: _Lanes, ctx: NodeCtx, child_test=box_children):
+    """Lanes at an inner node gather its row and test both children (``child_test(rec, ln, ctx)``,
+    refs in cols 12-13): both hit -> go near, push far; one -> go there; none -> pop."""
+    n_inner, lane_ix, S, idt = ctx.n_inner, ctx.lane_ix, ctx.stack_size, ctx.idt
+    P = lane_ix.shape[0]
+    is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
+    nidx = jnp.where(is_inner, ln.cur, 0)
+    rec = ctx.nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 16): one contiguous row
+    refs = lax.bitcast_convert_type(rec[:, 12:14], idt)
+    hit_a, tn_a, hit_b, tn_b = child_test(rec, ln, ctx)
+    # one decision per lane (0 none, 1 a, 2 b, 3 both a first, 4 both b first), materialised
+    # by a scatter so the child tests are not re-fused into every consumer
+    code = jnp.where(
+        hit_a & hit_b,
+        jnp.where(tn_a <= tn_b, 3, 4),
+        jnp.where(hit_a, 1, jnp.where(hit_b, 2, 0)),
+    )
+    code = jnp.where(is_inner, code, 0).astype(jnp.int32)
+    code = jnp.zeros((P + 1,), jnp.int32).at[lane_ix].set(code)[:P]
+    hit_a = (code == 1) | (code == 3) | (code == 4)
+    hit_b = (code == 2) | (code >= 3)
+    a_first = code != 4
+    near = jnp.where(a_first, refs[:, 0], refs[:, 1])
+    far = jnp.where(a_first, refs[:, 1], refs[:, 0])
+    both = code >= 3
+    push = both
+    stack = ln.stack.at[lane_ix, jnp.where(push, ln.sp, S)].set(far, mode="drop")
+    one = jnp.where(hit_a, refs[:, 0], refs[:, 1])
+    nxt = jnp.where(both, near, one)
+    none = is_inner & ~(hit_a | hit_b)
+    ln = ln._replace(stack=stack, sp=ln.sp + push, cur=jnp.where(is_inner & ~none, nxt, ln.cur))
+    return pop(ln, none, n_inner)
+
+
+def wide_node_phase(ln: _Lanes, ctx: NodeCtx):
+    """``BVH.width`` (4 or 8) children per row: test all W boxes as one elementwise chain per
+    child, materialise the W entry distances (inf = miss) by one scatter, then order the hits by a
+    sorting network: go to the nearest, push the others farthest first (so the nearest pops
+    next)."""
+    n_inner, lane_ix, S, idt, nodes = ctx.n_inner, ctx.lane_ix, ctx.stack_size, ctx.idt, ctx.nodes
+    P = lane_ix.shape[0]
+    W = ctx.width
+    dt = nodes.dtype
+    is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
+    nidx = jnp.where(is_inner, ln.cur, 0)
+    rec = nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 8W)
+    refs = lax.bitcast_convert_type(rec[:, 6 * W : 7 * W], idt)
+    keys = []
+    for j in range(W):
+        lo = [rec[:, c * W + j] for c in range(3)]
+        hi = [rec[:, (3 + c) * W + j] for c in range(3)]
+        hit, tn = intersect_aabb_soa(ln.o, ln.inv_d, lo, hi, ln.tbest, ctx.scale)
+        keys.append(jnp.where(hit & is_inner, tn, jnp.inf))
+    keys = jnp.zeros((P + 1, W), dt).at[lane_ix].set(jnp.stack(keys, -1))[:P]
+    ks = [keys[:, j] for j in range(W)]
+    rs = [refs[:, j] for j in range(W)]
+    for a, b in _SORT_NETWORKS[W]:
+        swap = ks[b] < ks[a]
+        ks[a], ks[b] = jnp.where(swap, ks[b], ks[a]), jnp.where(swap, ks[a], ks[b])
+        rs[a], rs[b] = jnp.where(swap, rs[b], rs[a]), jnp.where(swap, rs[a], rs[b])
+    n_hit = sum((k < jnp.inf).astype(jnp.int32) for k in ks)
+    # push sorted children n_hit-1 .. 1 at sp, sp+1, ... (entry i holds child n_hit-1-i) in
+    # one scatter; entries past n_hit-1 go to the out-of-range column S and are dropped
+    push, col = [], []
+    for i in range(W - 1):
+        child = rs[W - 1]
+        for j in range(W - 2, 0, -1):
+            child = jnp.where(n_hit - 1 - i == j, rs[j], child)
+        push.append(child)
+        col.append(jnp.where(is_inner & (i < n_hit - 1), ln.sp + i, S))
+    stack = ln.stack.at[lane_ix[:, None], jnp.stack(col, -1)].set(jnp.stack(push, -1), mode="drop")
+    pushed = jnp.where(is_inner, jnp.maximum(n_hit - 1, 0), 0)
+    none = is_inner & (n_hit == 0)
+    ln = ln._replace(
+        stack=stack,
+        sp=ln.sp + pushed,
+        cur=jnp.where(is_inner & ~none, rs[0], ln.cur),
+    )
+    return pop(ln, none, n_inner)
 
 
 #: Optimal sorting networks (compare-exchange pairs) for the wide node's children.

@@ -58,8 +58,9 @@ Layout: like the BVH's 16-column node row (``lo_a, hi_a, lo_b, hi_b``, refs in c
 radius -1 and mode box). Rows are 96 bytes instead of 64: the sphere costs memory, it never saves
 any in this fixed-width layout.
 
-Traversal: the BVH's persistent-lane loop (``_traverse.py``) with a node phase that evaluates both
-volumes for both children and selects by mode (lanes are SIMD: a lane pays for both tests whatever
+Traversal: the BVH's persistent-lane loop (``_traverse.traverse``) with its binary node phase given
+the HBVH child test, which evaluates both volumes for both children and selects by mode, and the
+ray direction and ``1/|d|^2`` carried per lane (``lane_extras``) (lanes are SIMD: a lane pays for both tests whatever
 the mode, so on CPU/GPU the mode only changes how much is culled, not the per-test cost). The
 sphere test is conservative: the hit radius is widened by ``128 eps * (r + |c - o|_1)`` (rounding of
 the projection is far below that), so the HBVH finds exactly the hits of the brute-force oracle.
@@ -75,8 +76,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Float
 
-from ..geometry.aabb import far_scale, intersect_aabb_soa, slab_ray
-from ..geometry.triangle import ray_frame, triangle_distance_soa
+from ..geometry.aabb import intersect_aabb_soa
 from . import _traverse
 from .base import AbstractAccel, Hits
 from .bvh import BuildStats, _half_area, _int_for, build_bvh_arrays
@@ -374,181 +374,25 @@ def intersect_sphere_soa(o, d, inv_dd, c, r, tmax, scale, margin):
     return hit, tn, t1
 
 
-class _Lanes(NamedTuple):
-    """``_traverse._Lanes`` plus the ray direction and ``1/|d|^2`` for the sphere test."""
+class _SphereRay(NamedTuple):
+    """Per-lane ray fields the sphere test needs beyond the BVH's (``_traverse`` ``lane_extras``)."""
 
-    rid: jax.Array
-    cur: jax.Array
-    sp: jax.Array
-    stack: jax.Array
-    o: tuple
-    inv_d: tuple
-    d: tuple
-    inv_dd: jax.Array
-    k: tuple
-    s: tuple
-    tmax: jax.Array
-    tbest: jax.Array
-    prim: jax.Array
-    row: jax.Array
+    d: tuple  # 3 x (P,) direction
+    inv_dd: jax.Array  # (P,) 1 / |d|^2 (0 for a zero direction)
 
 
-def traverse(acc, origins, directions, tmax=None, active=None, *, any_hit=False):
-    """Closest hit (``Hits``) or any hit ((R,) bool): the persistent-lane loop of
-    ``_traverse.traverse`` (leaf phase, refill, node phase; see there) with the HBVH node test."""
-    o_all, d_all, tm_all, act = _traverse._prepare(acc, origins, directions, tmax, active)
-    dt = o_all.dtype
-    idt = jnp.int64 if dt == jnp.float64 else jnp.int32
-    R = o_all.shape[0]
-    L, S = acc.leaf_size, acc.stack_size
-    n_inner = acc.nodes.shape[0]
-    DONE = n_inner
-    BIG = np.iinfo(np.int32).max
-    if R == 0:
-        if any_hit:
-            return jnp.zeros((0,), bool)
-        return Hits(jnp.zeros((0,), dt), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
-    P = int(min(acc.lanes, R))
-    K = int(min(P, acc.leaf_lanes or max(1, P // 8)))
-    lane_ix = jnp.arange(P)
-    leaf_mask = (1 << acc.leaf_bits) - 1
-    nodes, tris = acc.nodes, acc.tris
-    scale = far_scale(nodes.dtype)
-    margin = float(128 * np.finfo(nodes.dtype).eps)
+def _sphere_ray(o, d) -> _SphereRay:
+    dd = jnp.sum(d * d, axis=1)
+    inv_dd = jnp.where(dd > 0, 1.0 / jnp.where(dd > 0, dd, 1.0), 0.0)
+    return _SphereRay(tuple(d[:, c] for c in range(3)), inv_dd)
 
-    if active is None:
-        n_active = jnp.int32(R)
-        perm = jnp.arange(R, dtype=jnp.int32)
-    else:
-        a32 = act.astype(jnp.int32)
-        n_active = jnp.sum(a32, dtype=jnp.int32)
-        pos = jnp.where(
-            act,
-            jnp.cumsum(a32, dtype=jnp.int32) - 1,
-            n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1,
-        )
-        perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
 
-    def pop(ln, mask):
-        has = ln.sp > 0
-        top = jnp.take_along_axis(ln.stack, jnp.maximum(ln.sp - 1, 0)[:, None], 1)[:, 0]
-        cur = jnp.where(mask, jnp.where(has, top, DONE), ln.cur)
-        return ln._replace(cur=cur, sp=jnp.where(mask & has, ln.sp - 1, ln.sp))
-
-    def leaf_phase(ln):
-        is_leaf = ln.cur < 0
-        rank = jnp.cumsum(is_leaf, dtype=jnp.int32) - 1
-        sel = is_leaf & (rank < K)
-        slot_lane = (
-            jnp.zeros((K,), jnp.int32)
-            .at[jnp.where(sel, rank, K)]
-            .set(lane_ix.astype(jnp.int32), mode="drop")
-        )
-        n_sel = jnp.minimum(jnp.sum(is_leaf, dtype=jnp.int32), K)
-        live = jnp.arange(K) < n_sel
-        g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
-        code = jnp.where(live, ~g(ln.cur), 0)
-        start = code >> acc.leaf_bits
-        count = (code & leaf_mask) + 1
-        blk = tris.at[start[:, None] + jnp.arange(L)].get(mode="promise_in_bounds")  # (K, L, 10)
-        pid = lax.bitcast_convert_type(blk[..., 9], idt)
-        o, k, sv = [g(x) for x in ln.o], [g(x) for x in ln.k], [g(x) for x in ln.s]
-        tmx = g(ln.tmax)
-        back = jnp.where(live, slot_lane, P)
-        if any_hit:
-            found_k = jnp.zeros((K,), bool)
-            for jj in range(L):
-                ok, t, _, _ = triangle_distance_soa(o, k, sv, [blk[:, jj, c] for c in range(9)])
-                found_k = found_k | (ok & (t < tmx) & (jj < count) & live)
-            found = jnp.zeros((P,), bool).at[back].set(found_k, mode="drop")
-            ln = ln._replace(prim=jnp.where(found, 0, ln.prim))
-            ln = pop(ln, sel & ~found)
-            return ln._replace(cur=jnp.where(found, DONE, ln.cur))
-        tb = g(ln.tbest)
-        tmin = jnp.full((K,), jnp.inf, dt)
-        pmin = jnp.full((K,), BIG, idt)
-        jmin = jnp.full((K,), L, jnp.int32)
-        for jj in range(L):
-            ok, t, _, _ = triangle_distance_soa(o, k, sv, [blk[:, jj, c] for c in range(9)])
-            tv = jnp.where(ok & (t < tmx) & (t <= tb) & (jj < count) & live, t, jnp.inf)
-            pj = jnp.where(tv < jnp.inf, pid[:, jj], BIG)
-            tmin, pmin, jmin = _traverse._lexmin(
-                (tmin, pmin, jmin), (tv, pj, jnp.full((K,), jj, jnp.int32))
-            )
-        jsel = jnp.full((K + 1,), L, jnp.int32).at[jnp.arange(K)].set(jmin)[:K]
-        hitk = jsel < L
-        pick = lambda a: _traverse._select_slot(a, jsel, L)
-        ok, t_sel, _, _ = triangle_distance_soa(o, k, sv, [pick(blk[..., c]) for c in range(9)])
-        tmin = (
-            jnp.full((K + 1,), jnp.inf, dt)
-            .at[jnp.arange(K)]
-            .set(jnp.where(hitk, t_sel, jnp.inf))[:K]
-        )
-        pmin = pick(pid)
-        better = hitk & ((tmin < tb) | ((tmin == tb) & (pmin < g(ln.prim))))
-        bidx = jnp.where(better, back, P)
-        ln = ln._replace(
-            tbest=ln.tbest.at[bidx].set(tmin, mode="drop"),
-            prim=ln.prim.at[bidx].set(pmin, mode="drop"),
-            row=ln.row.at[bidx].set((start + jsel).astype(idt), mode="drop"),
-        )
-        return pop(ln, sel)
-
-    def refill(st):
-        ln = st.lanes
-        fin = ln.cur == DONE
-        widx = jnp.where(fin & (ln.rid >= 0), ln.rid, R)
-        if any_hit:
-            out_t = st.out_t.at[widx].set(ln.prim == 0, mode="drop")
-            out_prim, out_uv = st.out_prim, st.out_uv
-        else:
-            hit = ln.prim != BIG
-            out_t = st.out_t.at[widx].set(jnp.where(hit, ln.tbest, jnp.inf), mode="drop")
-            out_prim = st.out_prim.at[widx].set(
-                jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop"
-            )
-            out_uv = st.out_uv.at[widx].set(ln.row, mode="drop")
-        rank = jnp.cumsum(fin, dtype=jnp.int32) - 1
-        n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - st.head), 0, K)
-        take = fin & (rank < n_take)
-        slot_lane = (
-            jnp.zeros((K,), jnp.int32)
-            .at[jnp.where(take, rank, K)]
-            .set(lane_ix.astype(jnp.int32), mode="drop")
-        )
-        idx = jnp.where(jnp.arange(K) < n_take, slot_lane, P)
-        rid_s = perm.at[jnp.clip(st.head + jnp.arange(K), 0, R - 1)].get(mode="promise_in_bounds")
-        o = o_all.at[rid_s].get(mode="promise_in_bounds")
-        d = d_all.at[rid_s].get(mode="promise_in_bounds")
-        tm = tm_all.at[rid_s].get(mode="promise_in_bounds")
-        sl = jax.vmap(slab_ray)(o, d)
-        fr = jax.vmap(ray_frame)(o, d)
-        dd = jnp.sum(d * d, axis=1)
-        inv_dd = jnp.where(dd > 0, 1.0 / jnp.where(dd > 0, dd, 1.0), 0.0)
-        put = lambda old, new: old.at[idx].set(new.astype(old.dtype), mode="drop")
-        put3 = lambda old, new: tuple(put(old[c], new[:, c]) for c in range(3))
-        ln = _Lanes(
-            rid=put(jnp.where(fin, -1, ln.rid), rid_s),
-            cur=put(ln.cur, jnp.zeros((K,), idt)),
-            sp=put(ln.sp, jnp.zeros((K,), jnp.int32)),
-            stack=ln.stack,
-            o=put3(ln.o, o),
-            inv_d=put3(ln.inv_d, sl.inv_d),
-            d=put3(ln.d, d),
-            inv_dd=put(ln.inv_dd, inv_dd),
-            k=put3(ln.k, fr.k),
-            s=put3(ln.s, fr.s),
-            tmax=put(ln.tmax, tm),
-            tbest=put(ln.tbest, tm),
-            prim=put(ln.prim, jnp.full((K,), BIG, idt)),
-            row=ln.row,
-        )
-        return st._replace(
-            lanes=ln, head=st.head + n_take, out_t=out_t, out_prim=out_prim, out_uv=out_uv
-        )
-
-    def child_test(rec, ln, c):
-        """Hit flag and entry distance of child ``c`` (0/1) of the lanes' nodes, by its mode."""
+def _child_tests(rec, ln, ctx):
+    """Hit flags and entry distances of both children of the lanes' nodes, each by its mode
+    (``_traverse.binary_node_phase`` child test on the 24-column rows)."""
+    margin = float(128 * np.finfo(ctx.nodes.dtype).eps)
+    out = []
+    for c in range(2):
         b = 6 * c
         hit_b, tn_b = intersect_aabb_soa(
             ln.o,
@@ -556,86 +400,45 @@ def traverse(acc, origins, directions, tmax=None, active=None, *, any_hit=False)
             [rec[:, b + i] for i in range(3)],
             [rec[:, b + 3 + i] for i in range(3)],
             ln.tbest,
-            scale,
+            ctx.scale,
         )
         s0 = 16 + 4 * c
         hit_s, tn_s, tf_s = intersect_sphere_soa(
             ln.o,
-            ln.d,
-            ln.inv_dd,
+            ln.extra.d,
+            ln.extra.inv_dd,
             [rec[:, s0 + i] for i in range(3)],
             rec[:, s0 + 3],
             ln.tbest,
-            scale,
+            ctx.scale,
             margin,
         )
-        mode = lax.bitcast_convert_type(rec[:, 14 + c], idt)
-        hit_both = hit_b & hit_s & (tn_b <= tf_s * scale)
+        mode = lax.bitcast_convert_type(rec[:, 14 + c], ctx.idt)
+        hit_both = hit_b & hit_s & (tn_b <= tf_s * ctx.scale)
         hit = jnp.where(mode == 0, hit_b, jnp.where(mode == 1, hit_s, hit_both))
         tn = jnp.where(mode == 0, tn_b, jnp.where(mode == 1, tn_s, jnp.maximum(tn_b, tn_s)))
-        return hit, tn
+        out += [hit, tn]
+    return tuple(out)
 
-    def node_phase(ln):
-        is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
-        rec = nodes.at[jnp.where(is_inner, ln.cur, 0)].get(mode="promise_in_bounds")  # (P, 24)
-        refs = lax.bitcast_convert_type(rec[:, 12:14], idt)
-        hit_a, tn_a = child_test(rec, ln, 0)
-        hit_b, tn_b = child_test(rec, ln, 1)
-        code = jnp.where(
-            hit_a & hit_b,
-            jnp.where(tn_a <= tn_b, 3, 4),
-            jnp.where(hit_a, 1, jnp.where(hit_b, 2, 0)),
-        )
-        code = jnp.where(is_inner, code, 0).astype(jnp.int32)
-        code = jnp.zeros((P + 1,), jnp.int32).at[lane_ix].set(code)[:P]  # materialised once
-        hit_a = (code == 1) | (code >= 3)
-        hit_b = (code == 2) | (code >= 3)
-        a_first = code != 4
-        near = jnp.where(a_first, refs[:, 0], refs[:, 1])
-        far = jnp.where(a_first, refs[:, 1], refs[:, 0])
-        both = code >= 3
-        stack = ln.stack.at[lane_ix, jnp.where(both, ln.sp, S)].set(far, mode="drop")
-        nxt = jnp.where(both, near, jnp.where(hit_a, refs[:, 0], refs[:, 1]))
-        none = is_inner & ~(hit_a | hit_b)
-        ln = ln._replace(stack=stack, sp=ln.sp + both, cur=jnp.where(is_inner & ~none, nxt, ln.cur))
-        return pop(ln, none)
 
-    def body(st):
-        for _ in range(acc.steps):
-            st = st._replace(lanes=leaf_phase(st.lanes))
-            st = refill(st)
-            for _ in range(acc.node_steps):
-                st = st._replace(lanes=node_phase(st.lanes))
-        return st._replace(iters=st.iters + 1)
+def _node_phase(ln, ctx):
+    return _traverse.binary_node_phase(ln, ctx, _child_tests)
 
-    def cond(st):
-        return jnp.any(st.lanes.rid >= 0) | (st.head < n_active)
 
-    zf = jnp.zeros((P,), dt)
-    lanes0 = _Lanes(
-        rid=jnp.full((P,), -1, jnp.int32),
-        cur=jnp.full((P,), DONE, idt),
-        sp=jnp.zeros((P,), jnp.int32),
-        stack=jnp.zeros((P, S), idt),
-        o=(zf, zf, zf),
-        inv_d=(zf + 1, zf + 1, zf + 1),
-        d=(zf + 1, zf + 1, zf + 1),
-        inv_dd=zf + 1,
-        k=(jnp.zeros((P,), jnp.int32),) * 3,
-        s=(zf, zf, zf),
-        tmax=zf,
-        tbest=zf,
-        prim=jnp.full((P,), BIG, idt),
-        row=jnp.zeros((P,), idt),
+def traverse(acc, origins, directions, tmax=None, active=None, *, any_hit=False, with_count=False):
+    """Closest hit (``Hits``) or any hit ((R,) bool): the persistent-lane loop of
+    ``_traverse.traverse`` (leaf phase, refill, node phase; see there) with the HBVH node test."""
+    return _traverse.traverse(
+        acc,
+        origins,
+        directions,
+        tmax,
+        active,
+        any_hit=any_hit,
+        with_count=with_count,
+        node_phase=_node_phase,
+        lane_extras=_sphere_ray,
     )
-    if any_hit:
-        out0 = (jnp.zeros((R,), bool), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
-    else:
-        out0 = (jnp.full((R,), jnp.inf, dt), jnp.full((R,), -1, jnp.int32), jnp.zeros((R,), idt))
-    st = lax.while_loop(cond, body, _traverse._State(lanes0, jnp.int32(0), jnp.int32(0), *out0))
-    if any_hit:
-        return st.out_t
-    return _traverse._finish(tris, o_all, d_all, st.out_t, st.out_prim, st.out_uv)
 
 
 class HBVH(AbstractAccel):
