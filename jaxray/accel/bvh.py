@@ -401,12 +401,15 @@ class BVH(AbstractAccel):
 
 
 def build_bvh(
-    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=2,
+    vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=None,
     width=2,
 ) -> BVH:
     """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options.
     ``width`` 4 or 8 collapses the binary SAH tree into wide nodes (``collapse_wide``), whose
-    child boxes are tested together in one node visit."""
+    child boxes are tested together in one node visit. ``node_steps`` defaults to 2 for binary
+    nodes and 1 for wide ones (measured best for each)."""
+    if node_steps is None:
+        node_steps = 2 if width == 2 else 1
     arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins)
     stats = dict(arrs["stats"])
     nodes, stack = arrs["nodes"], arrs["stack_size"]
