@@ -44,6 +44,7 @@ def _photon(scene, **params):
     return scene.replace(integrator=settings)
 
 
+@pytest.mark.slow  # ~130 s on the loaded 2-core machine (two photon-integrator compiles)
 def test_photon_integrator_caustic_map(caustic_scene, caustic_ref):
     # Jensen's photon mapping on the same scene: the caustic map is traced and used.
     kw = {"global_photons": 20_000, "indirect": "direct"}
