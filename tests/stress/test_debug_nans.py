@@ -53,22 +53,29 @@ def test_pathological_materials_are_finite_under_debug_nans():
 
 @pytest.mark.xfail(
     strict=True,
-    raises=FloatingPointError,
+    raises=AssertionError,
     reason=(
         "jaxray/accel/bvh.py node layout: leaf references ~x are stored as int32 bit-cast into the "
         "float node rows (cols 12-13); for x < 2^23 those patterns are float NaNs (0xFF800001.. "
-        "0xFFFFFFFF), so jnp.asarray(nodes) in build_bvh raises under jax_debug_nans (traversal "
-        "itself runs clean: only the transfer is checked). Fix, verified on a copy (this test and "
-        "tests/test_accel.py pass): bias leaf refs by 2^nmant, ~(x + 2^23), decode ~cur - 2^23 in "
-        "_traverse.leaf_phase; patch handed to the lead"
+        "0xFFFFFFFF), so jnp.asarray(nodes) in build_bvh raises under jax_debug_nans (seen when "
+        "the test file runs alone; traversal itself runs clean). Fix, verified on a copy (debug_nans "
+        "build, tests/test_accel.py, tests/test_wide_bvh.py pass): leaf refs ~(x + 2^nmant), every "
+        "decode ~ref - 2^nmant (_traverse leaf phase, hbvh.py host decode and traversal, "
+        "tests/test_hbvh.py helper); patch handed to the lead"
     ),
 )
-def test_build_accel_under_debug_nans():
+def test_accel_arrays_hold_no_nan_patterns():
+    """Under ``jax_debug_nans`` every float array moved to the device is checked, so no float
+    array of an accel may hold a NaN bit pattern (integer payloads included). Checked on the
+    host arrays: whether the device transfer is checked depends on JAX's dispatch caches, which
+    makes a build under debug_nans order-dependent in a test session."""
     from jaxray.scene import shapes as shp
 
     v, f = shp.sphere(subdivisions=2)
-    with debug_nans():
-        jaxray.build_accel(v, f)
+    for kind in ("bvh", "bvh4"):
+        acc = jaxray.build_accel(v, f, kind=kind)
+        for name in ("nodes", "tris"):
+            assert not np.isnan(np.asarray(getattr(acc, name))).any(), (kind, name)
 
 
 @pytest.mark.slow
