@@ -6,14 +6,12 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import numpy as np
 import pytest
 
 import jaxray
-from jaxray.cli import main
 from jaxray.io import read_image
 from jaxray.render import plan_pass
 
@@ -102,7 +100,7 @@ def test_cli_killed_mid_render_resumes(tmp_path):
     with np.load(ckpt) as z:
         done = int(z["passes"])
     assert 0 < done < 100
-    code = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    code = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     assert code.returncode == 0, code.stderr
     assert f"resumed from pass {done} of 100" in code.stdout, code.stdout  # the last saved pass
     assert not ckpt.exists()
