@@ -57,7 +57,7 @@ def _root_cube(lo, hi, max_depth):
         max_depth -= 1
 
 
-def build_octree_arrays(vertices, faces, *, max_depth=10, max_prims=8, max_growth=2.0, leaf_size=4):
+def build_octree_arrays(vertices, faces, *, max_depth=10, max_prims=8, max_growth=2.0, leaf_size=8):
     t_start = time.perf_counter()
     what = "octree"
     if not (1 <= leaf_size <= 64):
@@ -236,13 +236,15 @@ def build_octree(
     max_depth=10,
     max_prims=8,
     max_growth=2.0,
-    leaf_size=4,
+    leaf_size=8,
     lanes=2048,
     leaf_lanes=0,
-    node_steps=2,
+    node_steps=1,
 ) -> Octree:
     """Host build of an :class:`Octree`: ``max_depth`` (10), ``max_prims`` (8: split nodes with more
-    references), ``max_growth`` (2.0), ``leaf_size`` (4: triangles tested per leaf step)."""
+    references), ``max_growth`` (2.0), ``leaf_size`` (8: triangles tested per leaf step),
+    ``node_steps`` (1). (Measured on the bunny, 32k rays: ``leaf_size=8, node_steps=1`` traverses
+    ~2x faster than 4 and 2: the octree's leaves are fuller and its node visits costlier.)"""
     arrs = build_octree_arrays(
         vertices,
         faces,
