@@ -39,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=_positive_int)
     r.add_argument("--integrator", help="integrator name (default: the scene's)")
     r.add_argument("--max-depth", type=_positive_int, help="longest path, in segments")
+    r.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="integrator parameter (repeatable), e.g. --param mode=depth; VALUE is "
+                        "read as YAML (numbers, true/false, [lists])")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     r.add_argument("--checkpoint-every", type=float, default=10.0, metavar="SECONDS",
                    help="save DIR/checkpoint.npz this often; a killed render resumes from it")
@@ -70,6 +73,27 @@ def _versions() -> dict:
     }
 
 
+def _params(params: tuple, items: list[str]) -> tuple:
+    """``params`` updated by ``NAME=VALUE`` items (values parsed as YAML scalars or lists)."""
+    import yaml
+
+    out = dict(params)
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise JaxrayError(f"--param {item!r}: expected NAME=VALUE, e.g. --param mode=depth")
+        try:
+            v = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise JaxrayError(f"--param {item!r}: VALUE is not valid YAML") from None
+        if isinstance(v, list):
+            v = tuple(v)
+        if not isinstance(v, (bool, int, float, str, tuple)):
+            raise JaxrayError(f"--param {item!r}: expected a number, string, boolean or list")
+        out[name.strip()] = v
+    return tuple(sorted(out.items()))
+
+
 def cmd_render(args) -> int:
     from .io import write_image, write_json
     from .render import render
@@ -91,8 +115,10 @@ def cmd_render(args) -> int:
     if args.width or args.height:
         cam = dataclasses.replace(cam, width=args.width or cam.width, height=args.height or cam.height)
     integ = scene.integrator
-    if args.integrator:
-        integ = dataclasses.replace(integ, type=args.integrator)
+    if args.integrator and args.integrator != integ.type:  # the scene's parameters are for its own
+        integ = dataclasses.replace(integ, type=args.integrator, params=())
+    if args.param:
+        integ = dataclasses.replace(integ, params=_params(integ.params, args.param))
     if args.max_depth:
         integ = dataclasses.replace(integ, max_depth=args.max_depth)
     scene = scene.replace(camera=cam, integrator=integ, spp=args.spp or scene.spp).validate()

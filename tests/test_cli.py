@@ -80,9 +80,27 @@ def test_console_exit_code_is_2(tmp_path):
             "--out",
             str(tmp_path / "o"),
         ],
+        check=False,
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert proc.returncode == 2
     assert "missing.xml" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_integrator_parameters_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "depth"
+    args = ["render", "cornell-box", "--out", str(out), "--width", "8", "--height", "8",
+            "--spp", "1", "--no-progress", "--integrator", "raycast", "--param", "mode=depth"]
+    assert main(args) == 0
+    img = read_image(out / "image.exr")
+    # the Cornell box is closed behind the camera's view: every pixel sees a wall at 500-1600 mm
+    assert np.all(img[..., 0] == img[..., 1]) and 400 < img.min() and img.max() < 2000
+    meta = json.loads((out / "render.json").read_text())
+    assert ["mode", "depth"] in meta["config"]["integrator"]["params"]
+    bad = tmp_path / "bad"
+    assert main([*args[:3], str(bad), *args[4:-1], "bogus=1"]) == 2
+    assert "bogus" in capsys.readouterr().err and not bad.exists()
+    assert main([*args[:3], str(bad), *args[4:-1], "novalue"]) == 2
+    assert "NAME=VALUE" in capsys.readouterr().err and not bad.exists()
