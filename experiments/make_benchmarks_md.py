@@ -21,7 +21,10 @@ RESULTS = ROOT / "results"
 BENCHMARKS = [
     ("experiments/bench_traversal.py", ["--out", "results/traversal.json"]),
     ("experiments/bench_pathtrace.py", ["--out", "results/pathtrace.json"]),
+    ("experiments/bench_sharding.py", ["--out", "results"]),
     ("experiments/bench_features.py", ["--out", "results/features.json"]),
+    ("experiments/bench_spatial.py", ["--out", "results"]),
+    ("experiments/bench_zbuffer.py", ["--out", "results/zbuffer.json"]),
     ("experiments/stress.py", ["--out", "results"]),
 ]
 
@@ -157,10 +160,59 @@ def stress_section(data) -> str:
     return "## Numerical stress suite\n\nCommand: `python experiments/stress.py`\n\n" + body
 
 
+def _scalar_columns(rows: list[dict]) -> list[tuple[str, str]]:
+    cols: list[str] = []
+    for r in rows:
+        for k, v in r.items():
+            if k not in cols and isinstance(v, (int, float, str, bool)):
+                cols.append(k)
+    return [(c, c.replace("_", " ")) for c in cols]
+
+
+def sharding_section(data) -> str:
+    sps = data["samples_per_s"]
+    return "\n".join([
+        "## Both cores: 1 vs 2 host devices",
+        "",
+        "Command: `python experiments/bench_sharding.py --out results`",
+        "",
+        f"`{data['scene']}` {data['resolution']}², {data['spp']} spp, accel `{data['accel']}`: "
+        f"{float(sps['1']) / 1e6:.3f} vs {float(sps['2']) / 1e6:.3f} Msamples/s, "
+        f"**{data['speedup_2_over_1']:.2f}×** with two devices; images differ by at most "
+        f"{data['image_max_abs_diff']:.2g} (max value {data['image_max']:.3g}); load average "
+        f"{data['machine']['load_avg_1_5_15'][0]:.1f}.",
+    ])
+
+
+def spatial_section(data) -> str:
+    rows = [dict(kind=k, **{c: v for c, v in r.items() if isinstance(v, (int, float, str))})
+            for k, r in data["structures"].items()]
+    return "\n".join([
+        "## Spatial subdivisions against the BVH (bunny)",
+        "",
+        "Command: `python experiments/bench_spatial.py --out results`",
+        "",
+        _table(rows, _scalar_columns(rows)),
+    ])
+
+
+def zbuffer_section(data) -> str:
+    return "\n".join([
+        "## Z-buffer rasterisation vs ray-cast primary visibility",
+        "",
+        "Command: `python experiments/bench_zbuffer.py --out results/zbuffer.json`",
+        "",
+        _table(data["rows"], _scalar_columns(data["rows"])),
+    ])
+
+
 SECTIONS = [
     ("traversal.json", traversal_section),
     ("pathtrace.json", pathtrace_section),
+    ("bench_sharding.json", sharding_section),
     ("features.json", features_section),
+    ("bench_spatial.json", spatial_section),
+    ("zbuffer.json", zbuffer_section),
     ("stress.json", stress_section),
 ]
 
