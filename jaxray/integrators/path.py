@@ -93,8 +93,19 @@ def _camera_rays(scene: SceneArrays, key, sample_index, spp):
 
 
 def _mis(a, b):
+    """Power-heuristic weight of ``a`` against ``b`` (pdfs >= 0); 0 when both are 0. Where the
+    squares overflow (a pdf near a grazing emitter, > 1.8e19 in float32) the ratio of the smaller
+    to the larger pdf gives the weight instead of inf / inf."""
     a2, b2 = a * a, b * b
-    return jnp.where(a2 + b2 > 0, a2 / (a2 + b2), 0.0)
+    s = a2 + b2
+    finite = s < jnp.inf
+    direct = (s > 0) & finite
+    w = a2 / jnp.where(direct, s, 1.0)
+    big = a >= b
+    r = jnp.where(big, b, a) / jnp.where(finite, 1.0, jnp.where(big, a, b))
+    r2 = r * r
+    w_big = jnp.where(big, 1.0, r2) / (1.0 + r2)
+    return jnp.where(direct, w, jnp.where(s > 0, w_big, 0.0))
 
 
 def _sample_light(scene: SceneArrays, p, u):
@@ -116,8 +127,10 @@ def _sample_light(scene: SceneArrays, p, u):
         dist2 = jnp.sum(wi * wi)
         wi_n = wi * lax.rsqrt(jnp.maximum(dist2, 1e-30))
         cos_l = -jnp.dot(scene.tri_n[tri], wi_n)
-        pdf = pick * dist2 / jnp.maximum(cos_l * scene.tri_area[tri], 1e-30)
         ok = (cos_l > 0) & (pick > 0) & (dist2 > 0)
+        # 0 (not ~1e30 from the clamp) where the sample is invalid, so no inf/NaN MIS weight
+        # meets a zero cotangent in the backward pass
+        pdf = jnp.where(ok, pick * dist2 / jnp.maximum(cos_l * scene.tri_area[tri], 1e-30), 0.0)
         le = scene.tri_emission[tri]
         outs.append((wi, jnp.where(ok, le / jnp.maximum(pdf, 1e-30), 0.0)[None], pdf, ok, y))
     if scene.num_point_lights > 0:
@@ -152,7 +165,10 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         ng = scene.tri_n[prim]
         uv = hits.uv
         p = v[:, 0] + uv[:, :1] * (v[:, 1] - v[:, 0]) + uv[:, 1:] * (v[:, 2] - v[:, 0])
-        wo = -d
+        # Lanes that missed or ended keep whatever direction they had (possibly NaN from a
+        # failed sample); their results are discarded, but the backward pass multiplies a zero
+        # cotangent by them, so they see the surface's normal instead (the double-where pattern).
+        wo = jnp.where(hit[:, None], -d, ng)
         cos_o = jnp.sum(ng * wo, axis=-1)
 
         # Emission reached by BSDF sampling, MIS-weighted against next-event estimation.

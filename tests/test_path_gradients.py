@@ -1,0 +1,105 @@
+"""Reverse-mode gradients of path-traced radiance w.r.t. diffuse reflectance (the BSDF table leaf
+replaced by a traced input with ``eqx.tree_at``; traversal is under ``stop_gradient``).
+
+With a fixed seed the paths do not depend on the reflectance (cosine sampling, and no Russian
+roulette before the last bounce), so the mean radiance of the pass is a smooth polynomial in it
+and a central finite difference is an oracle for the gradient. The gradients are computed under
+``jax_debug_nans``: lanes whose results are discarded (missed rays, invalid light samples) must
+not feed NaN/inf into the backward pass (0 * NaN)."""
+
+import contextlib
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxray
+from jaxray.render import make_integrator
+from jaxray.scene.arrays import scene_arrays
+
+WIDTH, SPP = 8, 2
+
+
+@contextlib.contextmanager
+def debug_nans():
+    prev = jax.config.jax_debug_nans
+    jax.config.update("jax_debug_nans", True)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_debug_nans", prev)
+
+
+def _setup(max_depth: int, rr_depth: int):
+    scene = jaxray.load_scene("cornell-box")
+    scene = scene.replace(
+        camera=dataclasses.replace(scene.camera, width=WIDTH, height=WIDTH),
+        accel="brute",
+        integrator=dataclasses.replace(scene.integrator, max_depth=max_depth, rr_depth=rr_depth),
+    )
+    arrays, _ = scene_arrays(scene)  # outside debug_nans (see tests/stress/test_debug_nans.py)
+    (table,) = arrays.bsdf_tables
+    assert type(table).__name__ == "Diffuse"
+    integ = make_integrator(scene)
+    idx = jnp.arange(WIDTH * WIDTH * SPP, dtype=jnp.int32)
+    key = jax.random.key(7)
+
+    def mean_radiance(reflectance):
+        a = eqx.tree_at(lambda s: s.bsdf_tables[0].reflectance, arrays, reflectance)
+        radiance, bad = integ.radiance(a, key, idx, SPP)
+        return jnp.mean(radiance), jnp.sum(bad)
+
+    return table.reflectance, mean_radiance
+
+
+@pytest.fixture(scope="module")
+def smooth_case():
+    """max_depth 5 with roulette from depth 5: no roulette decision before the last bounce."""
+    return _setup(max_depth=5, rr_depth=5)
+
+
+def test_gradient_is_finite_under_debug_nans(smooth_case):
+    r0, f = smooth_case
+    with debug_nans():
+        (value, bad), grad = jax.jit(jax.value_and_grad(f, has_aux=True))(r0)
+    grad = np.asarray(grad)
+    assert int(bad) == 0 and np.isfinite(float(value)) and float(value) > 0
+    assert np.all(np.isfinite(grad))
+    # the box and the walls reflect visible light: positive gradient for each of their channels
+    assert np.all(grad[:4] > 0)
+
+
+def test_gradient_matches_central_finite_difference(smooth_case):
+    r0, f = smooth_case
+    grad = np.asarray(jax.jit(jax.grad(lambda r: f(r)[0]))(r0))
+    h = 1e-3
+    eye = jnp.eye(r0.size, dtype=r0.dtype).reshape(r0.size, *r0.shape) * h
+    value = jax.jit(jax.vmap(lambda e: f(r0 + e)[0]))
+    fd = np.asarray((value(eye) - value(-eye)) / (2 * h)).reshape(r0.shape)
+    np.testing.assert_allclose(grad, fd, rtol=0.02, atol=0.01 * np.abs(fd).max())
+
+
+def test_gradient_with_russian_roulette_is_finite_under_debug_nans():
+    """Roulette from depth 2 (beta / q enters the gradient, many paths end early): still no NaN
+    anywhere in the backward pass."""
+    r0, f = _setup(max_depth=7, rr_depth=2)
+    with debug_nans():
+        grad = np.asarray(jax.jit(jax.grad(lambda r: f(r)[0]))(r0))
+    assert np.all(np.isfinite(grad)) and np.all(grad[:4] > 0)
+
+
+def test_mis_weight_where_the_squares_overflow():
+    """The power heuristic a^2 / (a^2 + b^2) stays exact (not inf / inf) for pdfs whose squares
+    overflow float32 (grazing emitters), and is 0 when both pdfs are 0."""
+    from jaxray.integrators.path import _mis
+
+    a = jnp.array([1e20, 1e19, 1e30, 0.0, 0.0, 3.0, 1e25], jnp.float32)
+    b = jnp.array([1e19, 1e20, 0.0, 1e30, 0.0, 4.0, 1e25], jnp.float32)
+    want = np.array([1 / 1.01, 0.01 / 1.01, 1.0, 0.0, 0.0, 9 / 25, 0.5])
+    np.testing.assert_allclose(np.asarray(jax.jit(_mis)(a, b)), want, rtol=1e-6)
+    # and its gradient is finite everywhere, both pdfs 0 included
+    da, db = jax.jit(jax.vmap(jax.grad(_mis, argnums=(0, 1))))(a, b)
+    assert np.all(np.isfinite(np.asarray(da))) and np.all(np.isfinite(np.asarray(db)))
