@@ -17,6 +17,7 @@ from jaxray.accel import (
     occluded,
     occluded_brute,
 )
+from jaxray.accel._traverse import leaf_code
 from jaxray.data import data_path
 
 from .test_accel import _check_closest, _rays_at, _soup
@@ -50,7 +51,7 @@ def _rows(acc):
 
 
 def _leaf_range(acc, ref):
-    code = ~ref
+    code = leaf_code(ref, acc.nodes.dtype)
     return code >> acc.leaf_bits, (code & ((1 << acc.leaf_bits) - 1)) + 1
 
 

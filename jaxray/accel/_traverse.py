@@ -55,6 +55,26 @@ from ..geometry.triangle import ray_frame, triangle_distance_soa
 from .base import Hits
 
 
+def leaf_bias(dtype) -> int:
+    """Offset of the leaf payloads in leaf references. Integer references are bit-cast into float
+    node rows, and a plain ``~code`` for ``code < 2^nmant`` is a float NaN pattern (all-ones
+    exponent, nonzero mantissa), which ``jax_debug_nans`` rejects when the rows reach the device.
+    Biased, ``~(code + 2^nmant)`` is a finite negative float's pattern for every ``code``."""
+    return 1 << int(np.finfo(dtype).nmant)
+
+
+def leaf_ref(code, dtype):
+    """Leaf reference (< 0) of the leaf payload ``code = start << leaf_bits | (count - 1)``, for
+    refs bit-cast into ``dtype`` rows (numpy or jax integers)."""
+    return ~(code + leaf_bias(dtype))
+
+
+def leaf_code(ref, dtype):
+    """The payload ``start << leaf_bits | (count - 1)`` of a leaf reference (inverse of
+    ``leaf_ref``)."""
+    return ~ref - leaf_bias(dtype)
+
+
 class _Lanes(NamedTuple):
     rid: jax.Array  # (P,) ray index, -1 idle
     cur: jax.Array  # (P,) node ref: >=0 inner, <0 leaf, == n_inner done
@@ -180,7 +200,7 @@ def traverse(
         live = jnp.arange(K) < n_sel
         g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
         cur = g(ln.cur)
-        code = jnp.where(live, ~cur, 0)
+        code = jnp.where(live, leaf_code(cur, dt), 0)
         start = code >> bvh.leaf_bits
         count = (code & leaf_mask) + 1
         rows = start[:, None] + jnp.arange(L)

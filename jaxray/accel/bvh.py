@@ -8,8 +8,9 @@ Layout (structure of arrays, flat, sentinel-terminated):
   (``lo_a, hi_a, lo_b, hi_b``, 12 values) and the two child references bit-cast into the float
   row (cols 12, 13), so one gather of one 64-byte row is one node visit ("test both children's
   boxes, push far, go near"). A child reference ``r >= 0`` is an inner node; ``r < 0`` is a leaf
-  ``~r = start << leaf_bits | (count - 1)`` over rows of ``tris``; ``r == n_rows`` (sentinel) is
-  an empty child with an empty box.
+  ``~r - 2^nmant = start << leaf_bits | (count - 1)`` over rows of ``tris`` (``_traverse.leaf_ref``:
+  the bias ``2^nmant`` keeps a bit-cast reference a finite float, never a NaN pattern, which
+  ``jax_debug_nans`` would reject); ``r == n_rows`` (sentinel) is an empty child with an empty box.
 * ``tris`` (>= n_tris + leaf_size, 10) float: triangles pre-gathered in leaf order, ``v0, v1, v2``
   and the original face id bit-cast in col 9; padded by at least one leaf block so a leaf is always
   read as a fixed ``leaf_size`` block (masked by its count).
@@ -94,7 +95,8 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     keep = np.nonzero(valid_faces(vertices, faces))[0]
     tri = vertices.astype(fdt)[faces[keep]]  # (n, 3, 3)
     n = tri.shape[0]
-    if n and (n + leaf_size) << leaf_bits >= np.iinfo(np.int32).max and fdt == np.float32:
+    max_code = ((n + leaf_size) << leaf_bits) + _traverse.leaf_bias(fdt)
+    if n and max_code >= np.iinfo(np.int32).max and fdt == np.float32:
         raise ValueError(f"build_accel(kind='bvh'): too many triangles ({n}) for int32 leaf refs")
     # build math in the storage precision (float32 by default: bounds are exact, SAH is a heuristic)
     tlo = tri.min(axis=1)
@@ -226,7 +228,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     idt = _int_for(fdt)
 
     def ref_of(b):
-        leaf_ref = ~((start[b] << leaf_bits) | np.maximum(count[b] - 1, 0))
+        leaf_ref = _traverse.leaf_ref((start[b] << leaf_bits) | np.maximum(count[b] - 1, 0), fdt)
         r = np.where(left[b] >= 0, inner_index[b], leaf_ref)
         return np.where(count[b] == 0, n_rows, r)
 
@@ -234,7 +236,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     if n <= leaf_size:
         a_box = np.concatenate([nlo[0], nhi[0]])[None] if n else empty[None]
         b_box = empty[None]
-        a_ref = np.array([~(0 << leaf_bits | max(n - 1, 0)) if n else n_rows])
+        a_ref = np.array([_traverse.leaf_ref(max(n - 1, 0), fdt) if n else n_rows])
         b_ref = np.array([n_rows])
     else:
         la, rb = left[inner], right[inner]
@@ -291,8 +293,8 @@ def collapse_wide(tree: dict, width: int, leaf_bits: int, dtype):
 
     Row layout (``8 * width`` floats): ``lo_x[w], lo_y[w], lo_z[w], hi_x[w], hi_y[w], hi_z[w]``
     then the ``width`` child references bit-cast, then padding. References as in the binary
-    layout: ``>= 0`` wide node, ``< 0`` leaf ``~(start << leaf_bits | count - 1)``, ``n_rows``
-    empty. Returns ``(nodes, stack_size, stats)``.
+    layout: ``>= 0`` wide node, ``< 0`` leaf ``_traverse.leaf_ref(start << leaf_bits | count - 1)``,
+    ``n_rows`` empty. Returns ``(nodes, stack_size, stats)``.
     """
     levels = int(np.log2(width)) if width > 0 else 0
     if width not in (4, 8):
@@ -324,7 +326,7 @@ def collapse_wide(tree: dict, width: int, leaf_bits: int, dtype):
     c = np.maximum(slots, 0)
     is_empty = (slots < 0) | (count[c] == 0)
     is_inner = ~is_empty & (left[c] >= 0)
-    leaf_ref = ~((start[c] << leaf_bits) | np.maximum(count[c] - 1, 0))
+    leaf_ref = _traverse.leaf_ref((start[c] << leaf_bits) | np.maximum(count[c] - 1, 0), dtype)
     refs = np.where(is_empty, n_rows, np.where(is_inner, wide_id[c], leaf_ref))
     box_lo = np.where(is_empty[..., None], np.inf, lo[c])  # (n_wide, width, 3)
     box_hi = np.where(is_empty[..., None], -np.inf, hi[c])

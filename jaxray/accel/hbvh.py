@@ -234,7 +234,7 @@ def build_hbvh_arrays(
     empty = refs == n_rows
     inner = (refs >= 0) & ~empty
     leaf = refs < 0
-    code = np.where(leaf, ~refs, 0)
+    code = np.where(leaf, _traverse.leaf_code(refs, fdt), 0)
     leaf_start = code >> leaf_bits
     leaf_count = np.where(leaf, (code & ((1 << leaf_bits) - 1)) + 1, 0)
     levels = _levels(np.where(inner, refs, n_rows), n_inner)

@@ -20,7 +20,8 @@ split is much worse than a leaf (``cost > 4 n intersect`` and
 
 Layout: ``nodes`` (n_rows, 4) float: ``split, axis, below_ref, above_ref`` (ints bit-cast), 16
 bytes per inner node; a reference ``r >= 0`` is an inner node, ``r < 0`` a leaf
-``~r = start << leaf_bits | (count - 1)`` over rows of ``tris`` (as in the BVH, but a leaf may hold
+``~r - 2^nmant = start << leaf_bits | (count - 1)`` over rows of ``tris`` (as in the BVH, biased so
+no bit-cast reference is a NaN pattern, see ``_traverse.leaf_ref``; but a leaf may hold
 more than ``leaf_size`` triangles: it is tested ``leaf_size`` rows per traversal step), ``r == n_rows``
 (sentinel) an empty leaf. ``tris`` holds the triangles pre-gathered in leaf order (references
 duplicated), ``bounds`` (2, 3) the root box; ``root`` (1,) the root reference.
@@ -48,6 +49,7 @@ from jaxtyping import Array, Float, Int
 
 from ..geometry.aabb import far_scale, slab_ray
 from ..geometry.triangle import ray_frame, triangle_distance_soa
+from . import _traverse
 from ._traverse import _finish, _lexmin, _prepare, _select_slot
 from .base import AbstractAccel, Hits
 from .bvh import BuildStats, _capacity, _float_dtype, _int_for, valid_faces
@@ -73,18 +75,19 @@ def pack_leaves(tri, keep, ref_tri, leaf_count, leaf_size, fdt, what):
     max_count = int(leaf_count.max()) if len(leaf_count) else 1
     leaf_bits = max(1, int(np.ceil(np.log2(max(max_count, 2)))))
     rows = _capacity(n_refs + leaf_size, 256)
-    if (rows << leaf_bits) >= np.iinfo(np.int32).max and fdt == np.float32:
+    max_code = (rows << leaf_bits) + _traverse.leaf_bias(fdt)
+    if max_code >= np.iinfo(np.int32).max and fdt == np.float32:
         raise ValueError(
             f"build_accel(kind={what!r}): {n_refs} triangle references x leaves of up to "
             f"{max_count} do not fit int32 leaf references; use fewer triangles or a larger leaf"
         )
     idt = _int_for(fdt)
     start = np.concatenate([[0], np.cumsum(leaf_count)[:-1]]).astype(np.int64)
-    leaf_ref = ~((start << leaf_bits) | np.maximum(leaf_count - 1, 0))
+    refs = _traverse.leaf_ref((start << leaf_bits) | np.maximum(leaf_count - 1, 0), fdt)
     tris = np.zeros((rows, 10), fdt)  # zero rows (padding) are degenerate: never hit
     tris[:n_refs, :9] = tri[ref_tri].reshape(n_refs, 9)
     tris[:n_refs, 9] = keep[ref_tri].astype(idt).view(fdt)
-    return tris, leaf_ref, leaf_bits
+    return tris, refs, leaf_bits
 
 
 def _half_area(lo, hi):
@@ -523,7 +526,7 @@ def traverse_tree(
         n_sel = jnp.minimum(jnp.sum(is_leaf, dtype=jnp.int32), K)
         g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
         live = (jnp.arange(K) < n_sel) & (g(ln.t0) <= g(limit(ln)))  # else: beyond best, skip
-        code = jnp.where(live, ~g(ln.cur), 0)
+        code = jnp.where(live, _traverse.leaf_code(g(ln.cur), dt), 0)
         start = code >> acc.leaf_bits
         count = (code & leaf_mask) + 1
         rows = start[:, None] + jnp.arange(L)
@@ -533,7 +536,7 @@ def traverse_tree(
         tmx = g(ln.tmax)
         back = jnp.where(jnp.arange(K) < n_sel, slot_lane, P)
         more_k = live & (count > L)
-        nxt_k = ~(((start + L) << acc.leaf_bits) | (count - L - 1))
+        nxt_k = _traverse.leaf_ref(((start + L) << acc.leaf_bits) | (count - L - 1), dt)
         nxt = jnp.zeros((P,), idt).at[back].set(nxt_k.astype(idt), mode="drop")
         more = jnp.zeros((P,), bool).at[back].set(more_k, mode="drop")
         if any_hit:

@@ -8,10 +8,12 @@ by the integrator itself (``nonfinite_samples``, samples replaced by 0), which i
 import contextlib
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxray
+from jaxray.accel import ACCEL_KINDS
 
 from . import Renderer, cornell, nonfinite_pixels, pathological_lights, pathological_materials
 
@@ -51,31 +53,57 @@ def test_pathological_materials_are_finite_under_debug_nans():
     assert np.all(img >= 0) and img.mean() > 0.01
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason=(
-        "jaxray/accel/bvh.py node layout: leaf references ~x are stored as int32 bit-cast into the "
-        "float node rows (cols 12-13); for x < 2^23 those patterns are float NaNs (0xFF800001.. "
-        "0xFFFFFFFF), so jnp.asarray(nodes) in build_bvh raises under jax_debug_nans (seen when "
-        "the test file runs alone; traversal itself runs clean). Fix, verified on a copy (debug_nans "
-        "build, tests/test_accel.py, tests/test_wide_bvh.py pass): leaf refs ~(x + 2^nmant), every "
-        "decode ~ref - 2^nmant (_traverse leaf phase, hbvh.py host decode and traversal, "
-        "tests/test_hbvh.py helper); patch handed to the lead"
-    ),
-)
-def test_accel_arrays_hold_no_nan_patterns():
+def _float_leaves(acc):
+    return [
+        np.asarray(x)
+        for x in jax.tree.leaves(acc)
+        if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)
+    ]
+
+
+@pytest.mark.parametrize("kind", [k for k in ACCEL_KINDS if k != "auto"])
+def test_accel_arrays_hold_no_nan_patterns(kind):
     """Under ``jax_debug_nans`` every float array moved to the device is checked, so no float
-    array of an accel may hold a NaN bit pattern (integer payloads included). Checked on the
-    host arrays: whether the device transfer is checked depends on JAX's dispatch caches, which
-    makes a build under debug_nans order-dependent in a test session."""
+    array of an accel may hold a NaN bit pattern (integer payloads bit-cast into node rows
+    included: leaf references are biased past the NaN patterns, ``_traverse.leaf_ref``). Checked
+    on the host arrays: whether the device transfer is checked depends on JAX's dispatch caches,
+    which makes a build under debug_nans order-dependent in a test session. The sphere has 1280
+    faces, so every structure has many leaves (payloads 0 .. ~2^13, all NaN patterns unbiased)."""
+    from jaxray.scene import shapes as shp
+
+    v, f = shp.sphere(subdivisions=3)
+    acc = jaxray.build_accel(v, f, kind=kind)
+    leaves = _float_leaves(acc)
+    assert leaves
+    for a in leaves:
+        assert not np.isnan(a).any(), (kind, a.shape)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ACCEL_KINDS)
+def test_build_and_intersect_under_debug_nans(kind):
+    """Build, closest hit and any hit, op by op (no jit: every primitive's output is checked,
+    the traversal loop's carried state included) under ``jax_debug_nans``; hits agree with the
+    brute-force oracle."""
     from jaxray.scene import shapes as shp
 
     v, f = shp.sphere(subdivisions=2)
-    for kind in ("bvh", "bvh4"):
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-2, 2, (64, 3)).astype(np.float32)
+    d = (rng.uniform(-1, 1, (64, 3)) - 0.25 * o).astype(np.float32)
+    tm = np.full(64, 3.0, np.float32)
+    with debug_nans():
         acc = jaxray.build_accel(v, f, kind=kind)
-        for name in ("nodes", "tris"):
-            assert not np.isnan(np.asarray(getattr(acc, name))).any(), (kind, name)
+        h = jaxray.accel.intersect(acc, o, d)
+        occ = jaxray.accel.occluded(acc, o, d, tm)
+        jax.block_until_ready((h, occ))
+    ref = jaxray.accel.intersect_brute(v, f, o, d)
+    np.testing.assert_array_equal(np.asarray(h.prim), np.asarray(ref.prim))
+    np.testing.assert_array_equal(np.asarray(h.t), np.asarray(ref.t))
+    assert (np.asarray(h.prim) >= 0).sum() > 10
+    np.testing.assert_array_equal(
+        np.asarray(occ), np.asarray(jaxray.accel.occluded_brute(v, f, o, d, tm))
+    )
 
 
 @pytest.mark.slow
