@@ -111,7 +111,10 @@ def _mis(a, b):
 def _sample_light(scene: SceneArrays, p, u):
     """Pick a light by power and a point on it. Returns (direction to it (unnormalised, from p),
     radiance/intensity term already divided by the pick probability and the solid-angle density,
-    solid-angle pdf for MIS (0 for delta lights), valid)."""
+    solid-angle pdf for MIS (0 for delta lights), valid, the shadow ray's target). An area light's
+    target is the sampled point moved off the emitter towards ``p`` (``offset_origin``): far from
+    the origin the ``1 - SHADOW_EPSILON`` shortening of the segment alone is less than a float
+    spacing of the point, and the shadow ray would hit the emitter itself."""
     n_area = scene.num_area_lights
     idx = jnp.searchsorted(scene.light_cdf, u[0], side="right")
     idx = jnp.minimum(idx, scene.light_cdf.shape[0] - 1)
@@ -132,7 +135,8 @@ def _sample_light(scene: SceneArrays, p, u):
         # meets a zero cotangent in the backward pass
         pdf = jnp.where(ok, pick * dist2 / jnp.maximum(cos_l * scene.tri_area[tri], 1e-30), 0.0)
         le = scene.tri_emission[tri]
-        outs.append((wi, jnp.where(ok, le / jnp.maximum(pdf, 1e-30), 0.0)[None], pdf, ok, y))
+        target = offset_origin(y, scene.tri_n[tri], -wi)
+        outs.append((wi, jnp.where(ok, le / jnp.maximum(pdf, 1e-30), 0.0)[None], pdf, ok, target))
     if scene.num_point_lights > 0:
         j = jnp.clip(idx - n_area, 0, scene.num_point_lights - 1)
         y = scene.point_position[j]
@@ -189,7 +193,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
             kind, tables = _bsdf(scene, mat)
             wo_l = to_local(wo, s, tt, ng)
             # Next-event estimation.
-            wl, li, pdf_l, ok_l, y = _sample_light(scene, p, u[0:3])
+            wl, li, pdf_l, ok_l, target = _sample_light(scene, p, u[0:3])
             dl = normalize(wl)
             dl_l = to_local(dl, s, tt, ng)
             f = _dispatch(kind, tables, "eval", wo_l, dl_l)
@@ -202,7 +206,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
             bs = _dispatch(kind, tables, "sample", wo_l, u[3:6])
             wi = to_world(bs.wi, s, tt, ng)
             no = offset_origin(p, ng, wi)
-            return contrib, so, y - so, ok_l, bs, wi, no
+            return contrib, so, target - so, ok_l, bs, wi, no
 
         contrib, so, sd, ok_l, bs, wi, no = jax.vmap(shade)(p, ng, wo, mat, u)
         nee = cont & ok_l

@@ -7,8 +7,10 @@ normal (``jaxray.geometry.frame.offset_origin``, Waechter & Binder): 16 float sp
 so a wall thinner than that is tunnelled; a half-size-1 box far out is 2 / ulp(T) spacings thick
 (64 at T = 3e5). Known limits (measured, see the report): from T = 1e5 a few pixels of the closed
 box leak (hit points interpolated past a box edge by a float spacing: W&B offsets are normal-only),
-and from T ~ 1e4 the radius-1 furnace loses energy because shadow rays end at
-``1 - SHADOW_EPSILON`` of the segment while the light sample is not offset off the emitter.
+and from T ~ 1e5 the radius-1 furnace gains energy (+1.6 % at 1e5, +7 % at 3e5; cause not
+investigated: float32 vertices there are ~0.4 % of the radius apart from their float64 positions
+that the normals and areas come from). Up to 3e4 it holds because next-event shadow rays aim at the light sample
+offset off the emitter (without that offset it lost 1.8 % at 1e4: the shadow ray hit the emitter).
 """
 
 import dataclasses
@@ -23,7 +25,7 @@ from . import RENDERER, SCALES, SCENE_CASES, lit_plane, rel_mse, run_scene_case
 #: (case, what, values) asserted in the default suite.
 HOLDS = {
     "cornell": {"translate": (1e2, 1e4, 1e6), "scale": SCALES},
-    "furnace": {"translate": (1e2, 1e3), "scale": (1e-2, 1e2, 1e4)},
+    "furnace": {"translate": (1e2, 1e3, 1e4, 3e4), "scale": (1e-2, 1e2, 1e4)},
     "closed_box": {"translate": (1e2, 1e4, 3e4), "scale": SCALES},
     "lit_plane": {"translate": (1e2, 1e4, 1e6), "scale": (1e-4, 1e4)},
     "lit_plane_grazing": {"translate": (1e2, 1e4, 1e6), "scale": (1e-4, 1e4)},
