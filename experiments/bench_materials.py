@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 from _peers import import_mitsuba
+from bench_pathtrace import _gap_stderr, _psnr_of_mse
 
 import jaxray
 from jaxray.interop import to_mitsuba
 from jaxray.io import read_image, write_image, write_json
-from jaxray.metrics import psnr
 from jaxray.render import clear_compile_cache
 from jaxray.scene.description import Material
 
@@ -48,6 +48,9 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, nargs="+", default=[64, 256])
     ap.add_argument("--ref-spp", type=int, default=8192)
     ap.add_argument("--materials", nargs="+", default=list(MATERIALS), choices=list(MATERIALS))
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="seeds per row: PSNR of the mean MSE over them, and the standard error "
+                         "of the per-seed gap (one seed's gap spreads ~1.5 dB at 64 spp)")
     args = ap.parse_args(argv)
 
     mi = import_mitsuba()
@@ -78,14 +81,24 @@ def main(argv=None) -> int:
             m_s = time.perf_counter() - t0
             clear_compile_cache()
             r = jaxray.render(scene, spp=spp, seed=spp, progress=False)
+            j_mse = [float(np.mean((r.image - reference) ** 2))]
+            m_mse = [float(np.mean((m_img - reference) ** 2))]
+            for k in range(1, args.seeds):
+                s_k = spp + 7919 * k
+                img = jaxray.render(scene, spp=spp, seed=s_k, progress=False).image
+                j_mse.append(float(np.mean((img - reference) ** 2)))
+                m_k = np.asarray(mi.render(mscene, spp=spp, seed=s_k), np.float32)[..., :3]
+                m_mse.append(float(np.mean((m_k - reference) ** 2)))
             row = {
                 "material": name,
                 "spp": spp,
                 "jaxray_samples_per_s": r.stats["samples_per_s"],
                 "jaxray_compile_s": r.stats["compile_s"],
                 "mitsuba_samples_per_s": args.res**2 * spp / m_s,
-                "jaxray_psnr": psnr(r.image, reference),
-                "mitsuba_psnr": psnr(m_img, reference),
+                "seeds": args.seeds,
+                "jaxray_psnr": _psnr_of_mse(np.mean(j_mse), reference),
+                "mitsuba_psnr": _psnr_of_mse(np.mean(m_mse), reference),
+                "psnr_gap_stderr_db": _gap_stderr(j_mse, m_mse),
                 "jaxray_nonfinite": r.stats["nonfinite_samples"],
             }
             row["speed_ratio"] = row["jaxray_samples_per_s"] / row["mitsuba_samples_per_s"]

@@ -25,7 +25,7 @@ from _peers import import_mitsuba
 import jaxray
 from jaxray.data import data_path
 from jaxray.io import read_image, write_image, write_json
-from jaxray.metrics import psnr, relmse
+from jaxray.metrics import relmse
 from jaxray.render import clear_compile_cache
 
 
@@ -36,6 +36,19 @@ def mitsuba_render(mi, xml: Path, res: int, spp: int, max_depth: int, seed: int 
     img = mi.render(scene, spp=spp, seed=seed).numpy()
     elapsed = time.perf_counter() - t0
     return np.asarray(img[..., :3], np.float32), elapsed
+
+
+def _psnr_of_mse(mse: float, reference: np.ndarray) -> float:
+    """PSNR for a given MSE, with ``jaxray.metrics.psnr``'s peak (the reference's maximum)."""
+    return float(10 * np.log10(float(np.max(reference)) ** 2 / mse))
+
+
+def _gap_stderr(j_mse: list, m_mse: list) -> float:
+    """Standard error of the mean per-seed PSNR gap (nan for one seed)."""
+    if len(j_mse) < 2:
+        return float("nan")
+    gaps = 10 * np.log10(np.asarray(m_mse) / np.asarray(j_mse))
+    return float(np.std(gaps, ddof=1) / np.sqrt(len(gaps)))
 
 
 def main(argv=None) -> int:
@@ -51,6 +64,9 @@ def main(argv=None) -> int:
                     help="structures timed at --speed-spp")
     ap.add_argument("--accuracy-accel", default="brute",
                     help="structure rendered at every --spp for the PSNR comparison")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="seeds per accuracy row: PSNR of the mean MSE over them, and the "
+                         "standard error of the per-seed gap (one seed's gap spreads ~1 dB)")
     args = ap.parse_args(argv)
 
     xml = data_path("cornell", "mitsuba3_cbox", "cbox-rgb.xml")
@@ -83,6 +99,15 @@ def main(argv=None) -> int:
         mi_img, mi_s = mitsuba_cache[spp]
         clear_compile_cache()  # every row reports a real compile time
         jr = jaxray.render(scene.replace(accel=accel), spp=spp, seed=spp, progress=False)
+        seeds = args.seeds if accel == args.accuracy_accel else 1
+        j_mse = [float(np.mean((jr.image - reference) ** 2))]
+        m_mse = [float(np.mean((mi_img - reference) ** 2))]
+        for k in range(1, seeds):
+            img = jaxray.render(scene.replace(accel=accel), spp=spp, seed=spp + 7919 * k,
+                                progress=False).image
+            j_mse.append(float(np.mean((img - reference) ** 2)))
+            m_img, _ = mitsuba_render(mi, xml, args.res, spp, args.max_depth, seed=spp + 7919 * k)
+            m_mse.append(float(np.mean((m_img - reference) ** 2)))
         row = {
             "spp": spp,
             "accel": accel,
@@ -91,8 +116,10 @@ def main(argv=None) -> int:
             "jaxray_s": jr.stats["time_s"],
             "jaxray_compile_s": jr.stats["compile_s"],
             "jaxray_samples_per_s": jr.stats["samples_per_s"],
-            "mitsuba_psnr": psnr(mi_img, reference),
-            "jaxray_psnr": psnr(jr.image, reference),
+            "seeds": seeds,
+            "mitsuba_psnr": _psnr_of_mse(np.mean(m_mse), reference),
+            "jaxray_psnr": _psnr_of_mse(np.mean(j_mse), reference),
+            "psnr_gap_stderr_db": _gap_stderr(j_mse, m_mse),
             "mitsuba_relmse": relmse(mi_img, reference),
             "jaxray_relmse": relmse(jr.image, reference),
             "jaxray_nonfinite": jr.stats["nonfinite_samples"],

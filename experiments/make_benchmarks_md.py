@@ -21,6 +21,7 @@ RESULTS = ROOT / "results"
 BENCHMARKS = [
     ("experiments/bench_traversal.py", ["--out", "results/traversal.json"]),
     ("experiments/bench_pathtrace.py", ["--out", "results/pathtrace.json"]),
+    ("experiments/bench_materials.py", ["--out", "results/materials.json"]),
     ("experiments/bench_sharding.py", ["--out", "results"]),
     ("experiments/bench_features.py", ["--out", "results/features.json"]),
     ("experiments/bench_spatial.py", ["--out", "results"]),
@@ -119,8 +120,15 @@ def pathtrace_section(data) -> str:
                 ("jaxray_psnr", "jaxray PSNR dB"),
                 ("mitsuba_psnr", "Mitsuba PSNR dB"),
                 ("psnr_gap_db", "gap dB"),
+                ("psnr_gap_stderr_db", "gap s.e. dB"),
+                ("seeds", "seeds"),
             ],
         ),
+        "",
+        "Single-seed PSNR at these spp is dominated by the ~1% of pixels that partly see the light "
+        "(their samples are coin flips at the light's radiance): one seed's gap spreads by about "
+        "1 dB, so gaps are only meaningful with `--seeds` > 1 (PSNR of the mean MSE over seeds, "
+        "with the standard error of the per-seed gap).",
     ]
     return "\n".join(out)
 
@@ -169,6 +177,26 @@ def _scalar_columns(rows: list[dict]) -> list[tuple[str, str]]:
     return [(c, c.replace("_", " ")) for c in cols]
 
 
+def materials_section(data) -> str:
+    cols = [("material", "material"), ("spp", "spp"),
+            ("jaxray_samples_per_s", "jaxray samples/s"),
+            ("mitsuba_samples_per_s", "Mitsuba samples/s"), ("speed_ratio", "jaxray / Mitsuba"),
+            ("jaxray_psnr", "jaxray PSNR dB"), ("mitsuba_psnr", "Mitsuba PSNR dB"),
+            ("psnr_gap_db", "gap dB"), ("psnr_gap_stderr_db", "gap s.e. dB"), ("seeds", "seeds"),
+            ("jaxray_compile_s", "jaxray compile s")]
+    return "\n".join([
+        "## Path tracing the bunny in the Cornell box, per material, vs Mitsuba 3 (llvm_ad_rgb)",
+        "",
+        "Command: `python experiments/bench_materials.py --out results/materials.json`",
+        "",
+        f"{data['scene']}, {data['resolution']}², max depth {data['max_depth']}; reference: "
+        f"{data['reference']['renderer']} at {data['reference']['spp']} spp; the scene is exported "
+        "to Mitsuba with `jaxray.interop.to_mitsuba`.",
+        "",
+        _table(data["rows"], cols),
+    ])
+
+
 def sharding_section(data) -> str:
     sps = data["samples_per_s"]
     return "\n".join([
@@ -209,6 +237,7 @@ def zbuffer_section(data) -> str:
 SECTIONS = [
     ("traversal.json", traversal_section),
     ("pathtrace.json", pathtrace_section),
+    ("materials.json", materials_section),
     ("bench_sharding.json", sharding_section),
     ("features.json", features_section),
     ("bench_spatial.json", spatial_section),
