@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("doc", ["README.md", "docs/scene-format.md"])
 def test_yaml_examples_load(doc, tmp_path):
-    blocks = re.findall(r"```yaml\n(.*?)```", (ROOT / doc).read_text(), re.S)
+    blocks = re.findall(r"```yaml\n(.*?)```", (ROOT / doc).read_text(), re.DOTALL)
     assert blocks, f"{doc} has no YAML example"
     for block in blocks:
         spec = yaml.safe_load(block)

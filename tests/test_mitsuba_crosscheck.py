@@ -33,7 +33,7 @@ def test_cornell_box_agrees_with_mitsuba(mitsuba_image):
     assert ours.shape == mitsuba_image.shape
     # Whole image and 4x4 blocks of 8x8 pixels: the noise of a block mean is < 1% here.
     np.testing.assert_allclose(ours.mean((0, 1)), mitsuba_image.mean((0, 1)), rtol=0.01)
-    blocks = lambda im: im.reshape(4, RES // 4, 4, RES // 4, 3).mean((1, 3))  # noqa: E731
+    blocks = lambda im: im.reshape(4, RES // 4, 4, RES // 4, 3).mean((1, 3))
     a, b = blocks(ours), blocks(mitsuba_image)
-    lum = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])  # noqa: E731
+    lum = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
     np.testing.assert_allclose(lum(a), lum(b), rtol=0.04, atol=1e-3)

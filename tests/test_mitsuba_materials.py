@@ -62,6 +62,6 @@ def test_materials_cornell_box_agrees_with_mitsuba(tmp_path, variant):
     assert ours.stats["nonfinite_samples"] == 0
     img = ours.image
     np.testing.assert_allclose(img.mean((0, 1)), ref.mean((0, 1)), rtol=0.02)
-    blocks = lambda im: im.reshape(4, RES // 4, 4, RES // 4, 3).mean((1, 3))  # noqa: E731
-    lum = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])  # noqa: E731
+    blocks = lambda im: im.reshape(4, RES // 4, 4, RES // 4, 3).mean((1, 3))
+    lum = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
     np.testing.assert_allclose(lum(blocks(img)), lum(blocks(ref)), rtol=0.06, atol=2e-3)
