@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from jaxray import metrics
+from jaxray._errors import JaxrayError
 from jaxray.cli import main
 from jaxray.config import load_experiment
 from jaxray.data import has_data
@@ -123,7 +124,13 @@ def test_checked_in_configs_plan(path):
     if "data:" in path.read_text() and not has_data():
         pytest.skip("needs the data folder (JAXRAY_DATA)")
     cfg = load_experiment(path)
-    runs, _ = plan(cfg, load_base_scene(cfg), "ref")
+    try:
+        base = load_base_scene(cfg)
+    except JaxrayError as e:  # the scene it names reads meshes from the data folder
+        if has_data() or "no data folder" not in str(e):
+            raise
+        pytest.skip(f"its scene needs the data folder (JAXRAY_DATA): {e}")
+    runs, _ = plan(cfg, base, "ref")
     assert runs and len({r.key for r in runs}) == len(runs)
 
 
@@ -299,6 +306,7 @@ def test_dry_run_lists_runs_as_done(killed_and_resumed, capsys):
     _, out, _, _, _ = killed_and_resumed
     assert main(["experiment", str(SMOKE), "--out", str(out), "--dry-run"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
+    lines = [line for line in lines if not line.startswith("skipping ")]  # e.g. mitsuba absent
     assert len(lines) == N_RUNS and all(" done " in line for line in lines)
 
 
