@@ -1,9 +1,14 @@
-"""Suite-wide fixtures."""
+"""Suite-wide fixtures and the worker count of pytest-xdist."""
 
 import gc
+import os
 
-import jax
-import pytest
+# Each xdist worker is its own JAX process: on a GPU they must not each preallocate most of
+# its memory.
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 from jaxray.render import clear_compile_cache
 
@@ -17,3 +22,9 @@ def _release_compiled_programs():
     clear_compile_cache()
     jax.clear_caches()
     gc.collect()
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker per core, at most 4 (every worker compiles its own programs and
+    holds its own device buffers; more workers than that stop paying on this suite)."""
+    return max(1, min(len(os.sched_getaffinity(0)), 4))
