@@ -7,8 +7,8 @@ import os
 # its memory.
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
 from jaxray.render import clear_compile_cache
 

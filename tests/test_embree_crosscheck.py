@@ -14,7 +14,7 @@ from jaxray.accel import build_accel, intersect, occluded
 
 pytest.importorskip("embreex", reason="embreex is not installed (pip install -e '.[peers]')")
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
-from _peers import embree_intersect, embree_scene  # noqa: E402
+from _peers import embree_intersect, embree_scene
 
 DATA = pathlib.Path(os.environ.get("JAXRAY_DATA", "/work/shared/data"))
 
