@@ -392,11 +392,12 @@ def run_row(mesh, name, kind, options, cfg, rays, oracle_idx):
     row["oracle"] = agree
     # render: the Cornell box with the model inside, this structure over all its triangles
     scene = cornell_with(V, F, cfg["render"], kind)
-    sv, sf = scene.triangles()
+    sf = scene.triangles()[1]
     if kind == "brute" and len(sf) > cfg["brute_max_triangles"]:
         row["render_s"] = None
     else:
-        arrays, _ = scene_arrays(scene, accel=build_accel(sv, sf, kind=kind, **options))
+        build = lambda v, f: build_accel(v, f, kind=kind, **options)  # rebased vertices
+        arrays, _ = scene_arrays(scene, accel=build)
         res = render(scene, spp=int(cfg["render"]["spp"]), arrays=arrays, progress=False)
         row["render_s"] = res.stats["time_s"]
         row["render_compile_s"] = res.stats["compile_s"]

@@ -79,11 +79,12 @@ def test_depth_and_prim_match_brute_force_oracle(cbox):
     arrays, _ = scene_arrays(cbox)
     a = aov_buffers(arrays)
     o, d, tmax = camera_rays(arrays, jax.random.key(0), jnp.arange(24 * 24), 1, jitter=False)
-    v, f = cbox.triangles()
+    v = np.asarray(arrays.tri_p).reshape(-1, 3)  # the arrays' (rebased) frame, as the rays
+    f = np.arange(len(v), dtype=np.int32).reshape(-1, 3)
     oracle = intersect_brute(v, f, np.asarray(o), np.asarray(d), np.asarray(tmax))
     prim = np.asarray(oracle.prim).reshape(24, 24)
     np.testing.assert_array_equal(np.asarray(a.prim), prim)
-    eye = cbox.camera.to_world[:3, 3]
+    eye = np.asarray(arrays.camera.to_world)[:3, 3]
     t = np.asarray(oracle.t).reshape(24, 24)
     offset = np.sum((np.asarray(o) - eye) * np.asarray(d), -1).reshape(24, 24)
     expected = np.where(prim >= 0, t + offset, 0.0)

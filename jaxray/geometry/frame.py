@@ -16,7 +16,10 @@ from jaxtyping import Array, Float
 #: vertices and the triangle test is watertight: no acne on the stress suite's grazing-lit plane
 #: at any translation up to 1e6), and 256 spacings of 1e5 are already 2 units: measured on the
 #: half-size-1 closed box, 256 leaks light from translation 1e5 on, 16 stays closed up to 3e4 with
-#: a single leaking pixel at 1e5 (``experiments/stress.py``).
+#: a single leaking pixel at 1e5 (``experiments/stress.py``). Those are raw world coordinates:
+#: ``scene_arrays`` rebases positions on the centre of the scene's bounds by default, so moving
+#: a scene no longer grows its coordinates (``tests/stress/test_rebase.py``); what remains is
+#: the magnitude of a scene's own extent and the floor near zero (scale 1e-4, see that file).
 OFFSET_ULPS = 16.0
 OFFSET_ORIGIN = 1.0 / 32.0
 OFFSET_FLOOR = 1.0 / 65536.0

@@ -256,7 +256,7 @@ class AOVBuffers(eqx.Module):
     t: Float[Array, "H W"]  # distance from the ray origin (on the near plane); inf on a miss
     prim: Int[Array, "H W"]
     uv: Float[Array, "H W 2"]
-    position: Float[Array, "H W 3"]
+    position: Float[Array, "H W 3"]  # world coordinates (SceneArrays.origin added back)
     normal: Float[Array, "H W 3"]
     geometric_normal: Float[Array, "H W 3"]
     albedo: Float[Array, "H W 3"]
@@ -286,7 +286,7 @@ def aovs_from_hits(scene: SceneArrays, o, d, hits: Hits) -> AOVBuffers:
         t=grid(hits.t),
         prim=grid(hits.prim),
         uv=grid(hits.uv),
-        position=grid(jnp.where(hit, s.p, 0.0)),
+        position=grid(jnp.where(hit, s.p + scene.origin, 0.0)),  # world, not the arrays' frame
         normal=grid(jnp.where(hit, s.ns, 0.0)),
         geometric_normal=grid(jnp.where(hit, s.ng, 0.0)),
         albedo=grid(jnp.where(hit, alb, 0.0)),

@@ -1,10 +1,28 @@
 """Device-side scene: the :class:`~jaxray.scene.description.Scene` turned into flat arrays once, on
 the host, outside ``jit``. Everything an integrator reads is a leaf of :class:`SceneArrays`; shapes
-and counts that set trip counts or branches are static fields."""
+and counts that set trip counts or branches are static fields.
+
+World-origin rebasing: every position in the arrays (vertices, camera, point lights, and so
+everything integrators derive from them: hit points, photons, patches, caches) is relative to
+``SceneArrays.origin``, a world point subtracted in float64 on the host before the cast to the
+device dtype (:func:`rebase_origin`). float32 spacing grows with magnitude (2^-23 |x|: 0.008 at
+1e5, 0.06 at 1e6), so a size-1 object 1e6 from the world origin cannot be represented in world
+coordinates, but can relative to a nearby point. pbrt-v4 does the same by rendering in
+"camera-world" space (world axes, camera at the origin). The default origin here is the centre
+of the geometry's bounding box instead (``origin="bounds"``): it is view-independent, so arrays
+of several views of one scene share a frame (``cones.fit`` traces photons in one view's arrays
+and gathers them from the others'), and it minimises the largest coordinate magnitude over the
+geometry (half the box's extent on each axis), so the float spacing everywhere on the geometry is
+that of the same scene centred at the world origin. Its limit is a scene whose parts are far apart: a small object far
+from the centre keeps the spacing of its distance to the centre; ``origin="camera"`` (pbrt-v4's
+choice) then keeps the geometry near the camera precise, where errors are largest on screen
+(``experiments/stress.py``, far-apart case).
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -33,7 +51,9 @@ class CameraArrays(eqx.Module):
     height: int = eqx.field(static=True)
 
 
-def camera_arrays(cam: Camera, dtype=jnp.float32) -> CameraArrays:
+def camera_arrays(cam: Camera, dtype=jnp.float32, origin=None) -> CameraArrays:
+    """``cam`` as device arrays; its position relative to the float64 world point ``origin``
+    (subtracted before the cast to ``dtype``; None: world coordinates)."""
     w, h = cam.width, cam.height
     if cam.type == "orthographic":
         half = (cam.scale * w / h, cam.scale)
@@ -51,8 +71,11 @@ def camera_arrays(cam: Camera, dtype=jnp.float32) -> CameraArrays:
         else:  # diagonal
             d = np.hypot(w, h)
             half = (t * w / d, t * h / d)
+    to_world = np.array(cam.to_world, np.float64)
+    if origin is not None:
+        to_world[:3, 3] -= np.asarray(origin, np.float64)
     return CameraArrays(
-        to_world=jnp.asarray(cam.to_world, dtype),
+        to_world=jnp.asarray(to_world, dtype),
         half_extent=jnp.asarray(half, dtype),
         near_clip=jnp.asarray(cam.near_clip, dtype),
         far_clip=jnp.asarray(cam.far_clip, dtype),
@@ -63,8 +86,10 @@ def camera_arrays(cam: Camera, dtype=jnp.float32) -> CameraArrays:
 
 
 class SceneArrays(eqx.Module):
+    """Every position here is relative to :attr:`origin` (module docstring)."""
+
     accel: AbstractAccel
-    #: Triangle vertices in original face order (F, 3 vertices, xyz).
+    #: Triangle vertices in original face order (F, 3 vertices, xyz), relative to ``origin``.
     tri_p: Float[Array, "F 3 3"]
     #: Unit geometric normal by the winding (v1-v0) x (v2-v0); zero for degenerate faces.
     tri_n: Float[Array, "F 3"]
@@ -90,18 +115,78 @@ class SceneArrays(eqx.Module):
     point_position: Float[Array, "Lp 3"]
     point_intensity: Float[Array, "Lp 3"]
     camera: CameraArrays
+    #: The world point at the arrays' origin, rounded to ``dtype`` (zero when not rebased): world
+    #: position = array position + origin (outputs that report positions add it back).
+    origin: Float[Array, 3]
     num_area_lights: int = eqx.field(static=True)
     num_point_lights: int = eqx.field(static=True)
 
 
+def rebase_origin(scene: Scene, origin="bounds") -> np.ndarray:
+    """The float64 world point :func:`scene_arrays` moves to the arrays' origin. ``origin``:
+    ``"bounds"`` the centre of the bounding box of the scene's vertices (point lights and the
+    camera left out), ``"camera"`` the camera's position, ``None`` the world origin (no
+    rebasing), or an explicit point (3 numbers), e.g. one shared by arrays of several scenes."""
+    if isinstance(origin, str):
+        if origin == "camera":
+            return np.array(scene.camera.to_world, np.float64)[:3, 3].copy()
+        if origin != "bounds":
+            raise ValueError(
+                f"{scene.source}: origin is {origin!r}; expected 'bounds', 'camera', None or a "
+                "point (3 numbers)"
+            )
+        v = _vertices64(scene)
+        if len(v) == 0:
+            return np.zeros(3)
+        return 0.5 * (v.min(axis=0) + v.max(axis=0))
+    if origin is None:
+        return np.zeros(3)
+    o = np.asarray(origin, np.float64)
+    if o.shape != (3,) or not np.all(np.isfinite(o)):
+        raise ValueError(
+            f"{scene.source}: origin is {origin!r}; expected 'bounds', 'camera', None or a "
+            "finite point (3 numbers)"
+        )
+    return o
+
+
+def _vertices64(scene: Scene) -> np.ndarray:
+    """All shapes' vertices merged as :meth:`Scene.triangles` does, at their stored precision."""
+    if not scene.shapes:
+        return np.zeros((0, 3))
+    return np.concatenate([np.asarray(s.vertices, np.float64).reshape(-1, 3) for s in scene.shapes])
+
+
 def scene_arrays(
-    scene: Scene, *, accel: AbstractAccel | None = None, dtype=jnp.float32
+    scene: Scene,
+    *,
+    accel: AbstractAccel | Callable[[np.ndarray, np.ndarray], AbstractAccel] | None = None,
+    dtype=jnp.float32,
+    origin="bounds",
 ) -> tuple[SceneArrays, dict]:
-    """Flatten ``scene`` to device arrays; returns (arrays, host stats including accel build time)."""
-    vertices, faces = scene.triangles()
+    """Flatten ``scene`` to device arrays; returns (arrays, host stats including accel build time
+    and the rebasing origin).
+
+    ``origin`` (:func:`rebase_origin`): the world point subtracted, in float64, from every
+    position before the cast to ``dtype``. ``accel``: None builds ``scene.accel``'s structure;
+    a callable ``accel(vertices, faces)`` builds one from the rebased vertices; a built
+    structure (it holds positions) only where the origin is the world origin (``origin=None``)."""
+    o = rebase_origin(scene, origin)
+    _, faces = scene.triangles()
+    # Positions relative to the origin, in float64, then rounded once to the device dtype; normals
+    # and areas are computed (in float64) from the rounded vertices the accel intersects.
+    vertices = (_vertices64(scene) - o).astype(np.dtype(dtype))
     t0 = time.perf_counter()
     if accel is None:
         accel = build_accel(vertices, faces, kind=scene.accel)
+    elif not isinstance(accel, AbstractAccel):
+        accel = accel(vertices, faces)
+    elif np.any(o != 0):
+        raise ValueError(
+            f"{scene.source}: scene_arrays got a built accel and origin={origin!r}; pass a builder "
+            "accel=lambda vertices, faces: build_accel(vertices, faces, ...) (it gets the rebased "
+            "vertices) or origin=None"
+        )
     build_s = time.perf_counter() - t0
 
     used = {s.material for s in scene.shapes}
@@ -128,7 +213,7 @@ def scene_arrays(
     # 4 pi I for a point light), by luminance.
     emissive = np.nonzero((tri_emission.max(axis=1) > 0) & (area > 0))[0]
     area_power = np.pi * area[emissive] * _luminance(tri_emission[emissive])
-    pos = np.array([pl.position for pl in scene.point_lights], np.float64).reshape(-1, 3)
+    pos = np.array([pl.position for pl in scene.point_lights], np.float64).reshape(-1, 3) - o
     inten = np.array([pl.intensity for pl in scene.point_lights], np.float64).reshape(-1, 3)
     point_power = 4.0 * np.pi * _luminance(inten)
     power = np.concatenate([area_power, point_power])
@@ -156,7 +241,8 @@ def scene_arrays(
         light_cdf=jnp.asarray(cdf, dtype),
         point_position=jnp.asarray(pos, dtype),
         point_intensity=jnp.asarray(inten, dtype),
-        camera=camera_arrays(scene.camera, dtype),
+        camera=camera_arrays(scene.camera, dtype, o),
+        origin=jnp.asarray(o, dtype),
         num_area_lights=len(emissive),
         num_point_lights=len(pos),
     )
@@ -164,6 +250,7 @@ def scene_arrays(
         "accel_build_s": build_s,
         "num_triangles": len(faces),
         "bsdf_kinds": [type(t).__name__ for t in tables],
+        "origin": tuple(float(x) for x in o),
     }
     return arrays, stats
 

@@ -34,13 +34,14 @@ from jaxray.scene.description import (
 def transform_scene(scene: Scene, *, translate: float = 0.0, scale: float = 1.0) -> Scene:
     """``x -> scale * x + translate * (1, 1, 1)`` applied to every vertex, point light and the
     camera (eye moved, orientation kept, clip planes scaled). Point intensities are multiplied by
-    ``scale**2`` so that, in exact arithmetic, every pixel keeps its radiance."""
+    ``scale**2`` so that, in exact arithmetic, every pixel keeps its radiance. Vertices stay float64
+    (exact for these magnitudes): the scene description is the exact moved scene, and what is
+    measured is what ``scene_arrays`` makes of it (rounded to float32 in world coordinates without
+    rebasing, relative to the rebasing origin with it)."""
     t = np.full(3, float(translate))
     s = float(scale)
     shapes = tuple(
-        dataclasses.replace(
-            sh, vertices=(np.asarray(sh.vertices, np.float64) * s + t).astype(np.float32)
-        )
+        dataclasses.replace(sh, vertices=np.asarray(sh.vertices, np.float64) * s + t)
         for sh in scene.shapes
     )
     lights = tuple(
@@ -81,6 +82,7 @@ class Renderer:
     stress sweeps render the same scene translated/scaled many times, so this compiles per array
     structure (tree definition + leaf shapes) and replays ``jaxray.render``'s pass loop. The accel's
     ``stats`` (static, holds the build time) are blanked so they do not force recompiles.
+    ``origin`` is ``scene_arrays``'s rebasing origin (None: raw world coordinates).
     ``test_translation.py::test_harness_matches_jaxray_render`` checks it gives the same image.
     """
 
@@ -88,17 +90,18 @@ class Renderer:
         self._steps: dict = {}
         self.compiles = 0
 
-    def arrays(self, scene: Scene):
+    def arrays(self, scene: Scene, origin="bounds"):
         from jaxray.scene.arrays import scene_arrays
 
-        v, f = scene.triangles()
-        acc = jaxray.build_accel(v, f, kind=scene.accel)
-        acc = dataclasses.replace(acc, stats=()) if dataclasses.is_dataclass(acc) else acc
-        arrays, _ = scene_arrays(scene, accel=acc)
+        def build(v, f):
+            acc = jaxray.build_accel(v, f, kind=scene.accel)
+            return dataclasses.replace(acc, stats=()) if dataclasses.is_dataclass(acc) else acc
+
+        arrays, _ = scene_arrays(scene, accel=build, origin=origin)
         return arrays
 
     def render(
-        self, scene: Scene, *, spp: int, seed: int = 0, arrays=None
+        self, scene: Scene, *, spp: int, seed: int = 0, arrays=None, origin="bounds"
     ) -> tuple[np.ndarray, int]:
         """(image (H, W, 3) float32, number of non-finite samples). ``spp`` must be a multiple of
         the scene's ``spp_per_pass``; keys per pass are ``fold_in(key(seed), pass)`` as in
@@ -108,7 +111,7 @@ class Renderer:
         from jaxray._sharding import map_batch
         from jaxray.render import make_integrator
 
-        arrays = self.arrays(scene) if arrays is None else arrays
+        arrays = self.arrays(scene, origin) if arrays is None else arrays
         integ = make_integrator(scene)
         spp_pass = int(scene.integrator.spp_per_pass)
         if spp % spp_pass:
@@ -149,16 +152,14 @@ occluded = jax.jit(jaxray.occluded)
 
 def float64_render(scene: Scene, *, spp: int, seed: int = 0) -> tuple[np.ndarray, int]:
     """The same scene in float64 (accel, scene arrays and integrator arithmetic) under
-    ``jax.enable_x64``; vertices are the scene's float32 values, so only arithmetic differs.
-    Raises whatever blocks the float64 path."""
+    ``jax.enable_x64``; vertices are the scene's float32 values moved to the same rebasing
+    origin in float64, so only arithmetic differs. Raises whatever blocks the float64 path."""
     import jax.numpy as jnp
 
     from jaxray.scene.arrays import scene_arrays
 
     with jax.enable_x64(True):
-        v, f = scene.triangles()
-        acc = jaxray.build_accel(v.astype(np.float64), f, kind=scene.accel)
-        arrays, _ = scene_arrays(scene, accel=acc, dtype=jnp.float64)
+        arrays, _ = scene_arrays(scene, dtype=jnp.float64)
         return Renderer().render(scene, spp=spp, seed=seed, arrays=arrays)
 
 
@@ -528,10 +529,12 @@ def run_scene_case(
     scale=1.0,
     reference=None,
     seed=0,
+    origin="bounds",
     renderer: Renderer = RENDERER,
 ) -> dict:
+    """Render ``case`` transformed; ``origin``: ``scene_arrays``'s rebasing origin (None: raw)."""
     scene = transform_scene(case.build(), translate=translate, scale=scale)
-    img, bad = renderer.render(scene, spp=case.spp, seed=seed)
+    img, bad = renderer.render(scene, spp=case.spp, seed=seed, origin=origin)
     m = case.measure(img, reference)
     m.update(
         rel_mse_vs_untransformed=_difference(img, reference),
@@ -542,6 +545,81 @@ def run_scene_case(
     )
     m["ok"] = bool(case.ok(m)) and m["nonfinite_pixels"] == 0 and bad == 0
     return m | {"_image": img}
+
+
+# ----------------------------------------------------------------------------- far-apart parts
+
+#: ``scene_arrays`` origins the far-apart cases are rendered with (report column -> argument).
+ORIGINS = {"raw": None, "bounds": "bounds", "camera": "camera"}
+FAR_DISTANCES = (1e2, 1e3, 1e4, 1e5, 1e6)
+
+
+def far_apart_box(distance: float) -> Scene:
+    """Two parts ``distance * sqrt(3)`` apart: :func:`closed_box_light_outside` (camera inside a
+    closed half-size-1 box, lights outside: every pixel 0) moved to ``distance * (1, 1, 1)``, and
+    a second object (a diffuse cube of half-size 1) left at the world origin. The bounds centre
+    is half-way, so rebasing on it leaves the box ``distance / 2`` out; rebasing on the camera
+    puts the box at the origin."""
+    box = transform_scene(closed_box_light_outside(), translate=distance)
+    v, f = shp.cube()
+    return box.replace(shapes=(*box.shapes, Shape("far_cube", v.astype(np.float64), f, "wall")))
+
+
+def far_lamp(distance: float, width: int = 8) -> Scene:
+    """A light far from what it lights: :func:`lit_plane`'s plane and orthographic view, whose
+    only light is a point light at height ``distance`` enclosed in a closed housing (half-size-1
+    cube, two-sided diffuse walls, outside the view). Every pixel must be 0 (the intensity,
+    ``distance**2``, would light the plane to radiance 0.5 / pi). Precision at the housing does
+    not decide this: a shadow ray ends ``SHADOW_EPSILON`` of its length short of the light, and
+    beyond ``distance ~ 1 / SHADOW_EPSILON`` (~1.1e3) it ends inside the housing."""
+    d = float(distance)
+    scene = lit_plane(width)
+    hv, hf = shp.cube()
+    housing = Shape("housing", hv.astype(np.float64) + np.array([0.0, 0.0, d]), hf, "housing")
+    return scene.replace(
+        shapes=(*scene.shapes, housing),
+        materials={**scene.materials, "housing": Material(reflectance=(0.5,) * 3, two_sided=True)},
+        point_lights=(PointLight(position=(0.0, 0.0, d), intensity=(d * d,) * 3),),
+    )
+
+
+@dataclass(frozen=True)
+class FarCase:
+    """A scene of two parts ``distance`` apart that must render black (``leak_pixels`` 0)."""
+
+    name: str
+    build: Callable[[float], Scene]
+    spp: int
+    description: str = ""
+
+
+FAR_CASES: dict[str, FarCase] = {
+    c.name: c
+    for c in (
+        FarCase(
+            "far_apart_box",
+            far_apart_box,
+            8,
+            "closed box with the camera inside, a second cube distance * sqrt(3) away",
+        ),
+        FarCase(
+            "far_lamp",
+            far_lamp,
+            8,
+            "plane near the camera, its point light in a closed housing distance away",
+        ),
+    )
+}
+
+
+def run_far_case(
+    case: FarCase, distance: float, origin, *, seed: int = 0, renderer: Renderer = RENDERER
+) -> dict:
+    img, bad = renderer.render(case.build(distance), spp=case.spp, seed=seed, origin=origin)
+    m = _measure_leak(img, None)
+    m.update(distance=distance, nonfinite_samples=bad, nonfinite_pixels=nonfinite_pixels(img))
+    m["ok"] = m["leak_pixels"] == 0 and m["nonfinite_pixels"] == 0 and bad == 0
+    return m
 
 
 # ----------------------------------------------------------------------------- float64 oracles

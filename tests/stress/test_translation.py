@@ -1,5 +1,7 @@
-"""Translation and scale invariance of whole renders (float32 scenes moved far from the origin or
-scaled), light leaks through closed geometry and self-intersection acne.
+"""Translation and scale invariance of whole renders in RAW world coordinates (``scene_arrays(...,
+origin=None)``: float32 scenes moved far from the origin or scaled, no rebasing), light leaks
+through closed geometry and self-intersection acne. This measures the spawn offsets themselves;
+the default, rebased arrays are tested in ``test_rebase.py`` (translations there are exact).
 
 What is asserted here is what holds today; the full sweep (up to 1e6, and the cases that fail) is
 measured by ``experiments/stress.py``. Spawn offsets are integer-ULP offsets along the geometric
@@ -40,7 +42,7 @@ def references():
 
 def _reference(references, name):
     if name not in references:
-        references[name] = run_scene_case(SCENE_CASES[name])
+        references[name] = run_scene_case(SCENE_CASES[name], origin=None)
     return references[name]
 
 
@@ -53,7 +55,7 @@ def test_untransformed_case_holds(references, name):
 @pytest.mark.parametrize("name,what,value", PARAMS, ids=[f"{c}-{w}-{v:g}" for c, w, v in PARAMS])
 def test_transformed_case_holds(references, name, what, value):
     ref = _reference(references, name)["_image"]
-    m = run_scene_case(SCENE_CASES[name], reference=ref, **{what: value})
+    m = run_scene_case(SCENE_CASES[name], reference=ref, origin=None, **{what: value})
     assert m["nonfinite_pixels"] == 0 and m["nonfinite_samples"] == 0
     assert m["ok"], {k: v for k, v in m.items() if k != "_image"}
 
