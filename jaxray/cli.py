@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from ._errors import JaxrayError
+from .distributed import initialize_from_env, is_main_process
 
 EXIT_BAD_INPUT = 2
 CHECKPOINT = "checkpoint.npz"
@@ -108,8 +109,8 @@ def cmd_render(args) -> int:
                 f"{out}: output directory already holds {', '.join(sorted(others))}; "
                 "pass --overwrite to replace it"
             )
-    elif args.overwrite and ckpt.exists():
-        ckpt.unlink()
+    elif args.overwrite:
+        ckpt.unlink(missing_ok=True)
     scene = load_scene(args.scene)
     cam = scene.camera
     if args.width or args.height:
@@ -130,6 +131,8 @@ def cmd_render(args) -> int:
         checkpoint=ckpt,
         checkpoint_every_s=args.checkpoint_every,
     )
+    if not is_main_process():  # a multi-process run: every process has the image, one writes it
+        return 0
     write_image(out / "image.exr", result.image)
     write_image(out / "image.png", result.image)
     write_json(
@@ -185,6 +188,7 @@ def cmd_fit(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        initialize_from_env()
         if args.command == "render":
             return cmd_render(args)
         if args.command == "experiment":
