@@ -160,9 +160,7 @@ class BruteForce(AbstractAccel):
         U = self.unroll
         n_blocks = -(-R // B)
         n_chunks = self.faces.shape[1] // U
-        perm = jnp.argsort(~act, stable=True).astype(jnp.int32)
-        perm = jnp.concatenate([perm, jnp.full((n_blocks * B - R,), R, jnp.int32)])
-        n_active = jnp.sum(act, dtype=jnp.int32)
+        perm, n_active = _partition(act, n_blocks * B)
         verts, faces, ids = self.verts, self.faces, self.ids
         big = jnp.int32(np.iinfo(np.int32).max)
 
@@ -259,6 +257,20 @@ class BruteForce(AbstractAccel):
 
     def occluded(self, origins, directions, tmax, active=None):
         return self._run(origins, directions, tmax, active, any_hit=True)
+
+
+def _partition(act, size: int):
+    """(Indices of the ``True`` entries of ``act`` in order, then of the ``False`` ones, padded
+    with ``len(act)`` to ``size``; the number of ``True`` entries). The stable partition
+    ``argsort(~act, stable=True)`` by prefix sums and one scatter: XLA:CPU's sort costs ~0.11 us
+    per element (measured, one core), ~13x this."""
+    R = act.shape[0]
+    n_active = jnp.sum(act, dtype=jnp.int32)
+    pos = jnp.where(act, jnp.cumsum(act, dtype=jnp.int32) - 1,
+                    n_active + jnp.cumsum(~act, dtype=jnp.int32) - 1)
+    perm = jnp.full((size,), R, jnp.int32).at[pos].set(
+        jnp.arange(R, dtype=jnp.int32), unique_indices=True)
+    return perm, n_active
 
 
 def _select(values, j):
