@@ -160,8 +160,10 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
     dtype = o.dtype
     max_depth, rr_depth = integrator.max_depth, integrator.rr_depth
 
-    def bounce(k, state):
-        o, d, tmax, beta, radiance, active, prev_pdf, prev_delta, eta = state
+    def emitted(k, state):
+        """Closest hits of the state's rays and the emission they reach, MIS-weighted against
+        next-event estimation: (primitive, hit mask, point, normal, wo, radiance)."""
+        o, d, tmax, beta, radiance, active, prev_pdf, prev_delta, _ = state
         hits = intersect(scene.accel, o, d, tmax, active=active)
         hit = active & (hits.prim >= 0)
         prim = jnp.maximum(hits.prim, 0)
@@ -174,8 +176,6 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         # cotangent by them, so they see the surface's normal instead (the double-where pattern).
         wo = jnp.where(hit[:, None], -d, ng)
         cos_o = jnp.sum(ng * wo, axis=-1)
-
-        # Emission reached by BSDF sampling, MIS-weighted against next-event estimation.
         t = jnp.where(hit, hits.t, 0.0)
         le = jnp.where((cos_o > 0)[:, None], scene.tri_emission[prim], 0.0)
         pdf_em = scene.tri_light_pmf[prim] * t * t / jnp.maximum(
@@ -183,7 +183,13 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         )
         w_em = jnp.where((k == 0) | prev_delta, 1.0, _mis(prev_pdf, pdf_em))
         radiance = radiance + jnp.where(hit[:, None], beta * le * w_em[:, None], 0.0)
-        cont = hit & (k + 1 < max_depth)
+        return prim, hit, p, ng, wo, radiance
+
+    def bounce(k, state):
+        """Segment ``k + 1`` of every path, ``k + 2 <= max_depth``: its emission, next-event
+        estimation at its end and the next direction."""
+        beta, eta = state[3], state[8]
+        prim, hit, p, ng, wo, radiance = emitted(k, state)
 
         mat = scene.tri_material[prim]
         u = uniforms(key, sample_index, k + 1, _DIMS_PER_BOUNCE)
@@ -209,7 +215,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
             return contrib, so, target - so, ok_l, bs, wi, no
 
         contrib, so, sd, ok_l, bs, wi, no = jax.vmap(shade)(p, ng, wo, mat, u)
-        nee = cont & ok_l
+        nee = hit & ok_l
         blocked = occluded(
             scene.accel, so, sd, jnp.full((n,), 1.0 - SHADOW_EPSILON, dtype), active=nee
         )
@@ -222,7 +228,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         roulette = depth >= rr_depth
         beta = jnp.where(roulette, beta / jnp.where(q > 0, q, 1.0)[:, None], beta)
         survive = ~roulette | (u[:, 6] < q)
-        active = cont & (bs.pdf > 0) & survive & jnp.any(beta > 0, axis=-1)
+        active = hit & (bs.pdf > 0) & survive & jnp.any(beta > 0, axis=-1)
         tmax = jnp.full((n,), jnp.inf, dtype)
         return no, wi, tmax, beta, radiance, active, bs.pdf, bs.delta, eta
 
@@ -237,6 +243,8 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         jnp.zeros((n,), bool),
         jnp.ones((n,), dtype),
     )
-    radiance = lax.fori_loop(0, max_depth, bounce, state)[4]
+    # The last segment only collects emission: no light sample or direction is drawn for it.
+    state = lax.fori_loop(0, max_depth - 1, bounce, state)
+    radiance = emitted(max_depth - 1, state)[-1]
     finite = jnp.all(jnp.isfinite(radiance), axis=-1)
     return jnp.where(finite[:, None], radiance, 0.0), ~finite
