@@ -18,7 +18,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import json
+import os
 import platform
+import resource
 import time
 from pathlib import Path
 
@@ -30,14 +34,24 @@ from jaxray.cones.cache import build_cache, cached_view
 from jaxray.cones.estimate import (
     AdaptiveRadius,
     GlobalRadius,
+    KNNAdaptiveRadius,
+    KNNRadius,
     camera_points,
     fixed_radius_estimate,
     problem_image,
     view_problem,
 )
-from jaxray.cones.fit import emitter_free_weights, fit_radius, model_for, mse
+from jaxray.cones.fit import (
+    emitter_free_weights,
+    fit_radius,
+    images,
+    model_for,
+    mse,
+    truncated_fraction,
+)
 from jaxray.cones.kernels import KERNELS
 from jaxray.io import write_json
+from jaxray.photons.maps import scene_diagonal
 from jaxray.photons.tracing import trace_photons
 from jaxray.render import render
 from jaxray.scene import load_scene
@@ -45,9 +59,18 @@ from jaxray.scene.arrays import scene_arrays
 from jaxray.scene.description import IntegratorSettings
 from jaxray.scene.shapes import lookat
 
-TRAIN = ((278.0, 273.0, -800.0), (278.0, 273.0, -799.0))
-HELD_OUT = ((420.0, 330.0, -700.0), (250.0, 230.0, 300.0))
-K_NN = 50
+TRAIN = (((278.0, 273.0, -800.0), (278.0, 273.0, -799.0)),
+         ((130.0, 330.0, -650.0), (330.0, 250.0, 300.0)),
+         ((430.0, 200.0, -650.0), (220.0, 300.0, 300.0)))
+HELD_OUT = (((420.0, 330.0, -700.0), (250.0, 230.0, 300.0)),
+            ((180.0, 180.0, -750.0), (310.0, 320.0, 300.0)))
+#: Heuristic settings searched (the best on the held-out evaluation is the baseline): fixed radii
+#: as fractions of the bounding-sphere radius (Jensen / Mitsuba 0.6: 5 % global, 1.25 %
+#: caustic) and k for the k-NN radii.
+FRACTIONS = (0.00625, 0.0125, 0.025, 0.05, 0.1)
+KNN = (8, 16, 32, 64, 128, 256)
+#: k of the pilot-density k-NN radius (it needs no neighbour list this long).
+KNN_PILOT = (16, 32, 64, 128, 256, 512, 1024)
 
 
 def view(size, origin, target):
@@ -57,83 +80,199 @@ def view(size, origin, target):
     return sc.replace(camera=cam).validate()
 
 
-def knn_model(problem, k_nn=K_NN):
-    """The k-NN radius sqrt(k / (pi rho(x))) as an adaptive model (alpha = 1/2)."""
-    rho = np.asarray(problem.maps[0].density())
+def pilot_knn_model(problems, k_nn):
+    """The k-NN radius from the smooth pilot density, sqrt(k / (pi rho(x))): the adaptive model
+    at alpha = 1/2 with r_m = sqrt(k / (pi g)) (g: geometric mean density over the problems)."""
+    rho = np.concatenate([np.asarray(p.maps[0].density()) for p in problems])
     g = float(np.exp(np.mean(np.log(rho[rho > 0]))))
     return AdaptiveRadius(jnp.log(jnp.asarray([np.sqrt(k_nn / (np.pi * g))], jnp.float32)),
                           jnp.asarray(0.5, jnp.float32))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=Path("results"))
-    ap.add_argument("--size", type=int, default=32)
-    ap.add_argument("--spp", type=int, default=4, help="camera samples per pixel of the views")
-    ap.add_argument("--ref-spp", type=int, default=512)
-    ap.add_argument("--photons", type=int, nargs="+", default=[10000, 40000])
-    ap.add_argument("--k", type=int, default=256)
-    ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")
-    args = ap.parse_args(argv)
-    out = {"machine": {"python": platform.python_version(), "jax": jax.__version__,
-                       "devices": [str(d) for d in jax.devices()]}, "args": vars(args) | {
-                           "out": str(args.out)}}
-    scenes = {"train": view(args.size, *TRAIN), "held_out": view(args.size, *HELD_OUT)}
-    arrays = {k: scene_arrays(s)[0] for k, s in scenes.items()}
-    t0 = time.perf_counter()
-    refs = {k: render(s, spp=args.ref_spp, integrator="path", seed=11, progress=False).image
-            for k, s in scenes.items()}
-    emitted = {k: render(s.replace(integrator=IntegratorSettings(type="path", max_depth=1)),
-                         spp=64, seed=11, progress=False).image for k, s in scenes.items()}
-    out["reference_s"] = time.perf_counter() - t0
-    diag = float(np.linalg.norm(np.ptp(np.asarray(arrays["train"].tri_p).reshape(-1, 3), 0)))
-    r_heur = 0.05 * diag / 2
-    R = 4 * r_heur
+def heuristics(r_bsphere, problems):
+    """(family, setting, model, kernel, shape) for every heuristic setting searched."""
+    out = []
+    for f in FRACTIONS:
+        for kern in ("box", "gaussian"):
+            out.append((f"fixed_{kern}", f, model_for("global", 1, f * r_bsphere), kern,
+                        KERNELS[kern].shape))
+    for k in KNN:
+        out.append(("knn_box", k, KNNRadius(k), "box", 1.0))  # Jensen's estimator
+        out.append(("knn_gaussian", k, KNNRadius(k), "gaussian", 4.0))
+    for k in KNN_PILOT:
+        out.append(("knn_pilot_gaussian", k, pilot_knn_model(problems, k), "gaussian", 4.0))
+    return out
 
-    def problem_fn(n):
-        trace = jax.jit(lambda a, key: trace_photons(a, key=key, num_photons=n, max_depth=6))
+
+def decompose(views, model, kernel, shape):
+    """Held-out error of a radius model over independent replicates (photon set and camera
+    samples) of each view: ``mse`` = mean over replicates, ``noise`` = the per-pixel variance
+    across replicates (what averaging more photon sets would remove), ``bias2`` = the squared
+    error of the replicates' mean less its noise share ``noise / E`` and less the reference's own
+    noise ``ref_noise``: the error no photon count at this radius model removes."""
+    num = {"mse": 0.0, "noise": 0.0, "sq_mean": 0.0, "ref_noise": 0.0}
+    n_e = None
+    den = 0.0
+    for v in views:
+        imgs = np.stack([i.astype(np.float64) for i in images(v["problems"], model, kernel, shape)])
+        n_e = imgs.shape[0]
+        w = v["weights"][..., None]
+        ref = v["ref"]
+        num["mse"] += float(np.sum(w * np.mean((imgs - ref) ** 2, axis=0)))
+        num["noise"] += float(np.sum(w * np.var(imgs, axis=0, ddof=1)))
+        num["sq_mean"] += float(np.sum(w * (imgs.mean(0) - ref) ** 2))
+        num["ref_noise"] += float(np.sum(w * v["ref_noise"]))
+        den += float(np.sum(w)) * 3
+    out = {k: v / den for k, v in num.items()}
+    out["bias2"] = out["sq_mean"] - out["noise"] / n_e - out["ref_noise"]
+    out["replicates"] = n_e
+    return out
+
+
+def oracle_pixel_radius(views, radii, kernel, shape):
+    """A lower bound for every radius model with this kernel and these photons: each pixel gets
+    the radius (from ``radii``) with the lowest squared error against the reference, averaged
+    over the replicates (chosen knowing the reference, and optimistic: a minimum over noisy
+    means)."""
+    num = den = 0.0
+    for v in views:
+        err = []
+        for r in radii:
+            m = GlobalRadius(jnp.log(jnp.asarray(r, jnp.float32)))
+            imgs = np.stack([i.astype(np.float64) for i in images(v["problems"], m, kernel,
+                                                                  shape)])
+            err.append(np.mean((imgs - v["ref"]) ** 2, axis=(0, 3)))
+        best = np.min(np.stack(err), axis=0)
+        num += float(np.sum(v["weights"] * best))
+        den += float(np.sum(v["weights"]))
+    return num / den
+
+
+def reference_pair(scene, spp, emitted_spp=64):
+    """Two independent path-traced references (their mean is the reference; a quarter of their
+    squared difference estimates its per-pixel noise) and the emission-only image."""
+    r1 = render(scene, spp=spp, integrator="path", seed=11, progress=False).image
+    r2 = render(scene, spp=spp, integrator="path", seed=12, progress=False).image
+    em = render(scene.replace(integrator=IntegratorSettings(type="path", max_depth=1)),
+                spp=emitted_spp, seed=11, progress=False).image
+    r1, r2 = np.asarray(r1, np.float64), np.asarray(r2, np.float64)
+    return (r1 + r2) / 2, (r1 - r2) ** 2 / 4, em
+
+
+def _held_mse(problems, refs, weights, model, kernel, shape):
+    return mse(problems, refs, model, kernel, shape, weights)
+
+
+def radius_study(args, out):
+    """Fitted against heuristic radii across photon counts: fit on the training views with
+    ``--fit-keys`` photon sets, evaluate on the held-out views with ``--eval-keys`` fresh photon
+    sets (new camera samples too); every heuristic gets its best setting on that evaluation."""
+    size = args.size
+    train = [view(size, *v) for v in TRAIN[:args.train_views]]
+    held = [view(size, *v) for v in HELD_OUT]
+    a_train = [scene_arrays(s)[0] for s in train]
+    a_held = [scene_arrays(s)[0] for s in held]
+    t0 = time.perf_counter()
+    ref_train = [reference_pair(s, args.ref_spp) for s in train]
+    ref_held = [reference_pair(s, args.ref_spp) for s in held]
+    out["reference_s"] = time.perf_counter() - t0
+    r_bs = 0.5 * float(scene_diagonal(a_train[0]))
+    R = args.gather * r_bs
+    rows = []
+    for n in args.photons:
+        trace = jax.jit(lambda a, key, n=n: trace_photons(a, key=key, num_photons=n, max_depth=6))
         gather = jax.jit(lambda a, ph, key: view_problem(a, ph, key=key, spp=args.spp,
                                                          max_depth=6, gather_radius=(R,), k=args.k))
-        return trace, gather
+        fit_p, fit_r, fit_w = [], [], []
+        for f in range(args.fit_keys):
+            ph = trace(a_train[0], jax.random.key(1 + f))
+            for i, a in enumerate(a_train):
+                p = gather(a, ph, jax.random.key(1000 + 10 * f + i))
+                fit_p.append(p)
+                fit_r.append(ref_train[i][0])
+                fit_w.append(emitter_free_weights(p, ref_train[i][2]))
+        views = [{"problems": [], "ref": r[0], "ref_noise": r[1], "em": r[2]} for r in ref_held]
+        stored = []
+        for e in range(args.eval_keys):
+            ph = trace(a_train[0], jax.random.key(500 + e))  # fresh photon sets
+            stored.append(int(ph.valid.sum()))
+            for i, a in enumerate(a_held):
+                views[i]["problems"].append(gather(a, ph, jax.random.key(2000 + 10 * e + i)))
+        for v in views:  # pixels that see no emitter in any replicate
+            v["weights"] = np.min([emitter_free_weights(p, v["em"]) for p in v["problems"]], 0)
+        all_eval = [p for v in views for p in v["problems"]]
+        w_eval = [v["weights"] for v in views for _ in v["problems"]]
+        ref_eval = [v["ref"] for v in views for _ in v["problems"]]
 
-    # 2. fitted vs heuristic radii across photon counts
-    sweep = []
-    for n in args.photons:
-        trace, gather = problem_fn(n)
-        ph = trace(arrays["train"], jax.random.key(1))
-        fresh = trace(arrays["train"], jax.random.key(2))
-        p_train = gather(arrays["train"], ph, jax.random.key(3))
-        p_test = gather(arrays["held_out"], fresh, jax.random.key(4))
-        w_train = emitter_free_weights(p_train, emitted["train"])
-        w_test = emitter_free_weights(p_test, emitted["held_out"])
-        row = {"photons": n, "stored": int(ph.valid.sum()),
-               "neighbour_overflow_within_R": float(jnp.mean(p_train.maps[0].overflow))}
-        heuristics = {"mitsuba_5pct": model_for("global", 1, r_heur), "knn50": knn_model(p_test)}
-        for name, m in heuristics.items():
-            row[name] = mse([p_test], [refs["held_out"]], m, "gaussian", 4.0, [w_test])
-        for name, model in (("fit_global", model_for("global", 1, r_heur)),
-                            ("fit_adaptive", model_for("adaptive", 1, r_heur, 0.0))):
-            res = fit_radius([p_train], [refs["train"]], model=model, weights=[w_train],
-                             max_steps=60)
-            res2 = fit_radius([p_train], [refs["train"]], model=model, weights=[w_train],
-                              max_steps=60)  # compiled: the solve alone
-            row[name] = mse([p_test], [refs["held_out"]], res.model, "gaussian", 4.0, [w_test])
-            row[name + "_fit"] = dict(res.to_json(), time_compiled_s=res2.time_s)
-        row["gradient_memory"] = gradient_memory(p_train, refs["train"], r_heur)
-        best = min(row[h] for h in heuristics)
-        row["fitted_vs_best_heuristic"] = min(row["fit_global"], row["fit_adaptive"]) / best
-        sweep.append(row)
-        print({k: v for k, v in row.items() if not k.endswith("_fit")})
-    out["radii"] = sweep
+        held_mse = functools.partial(_held_mse, all_eval, ref_eval, w_eval)
 
-    # 1. kernels at equal photons and radius (the first photon count, heuristic radius), summed
-    #    over every photon within the radius (no neighbour bound)
-    trace, gather = problem_fn(args.photons[0])
-    ph = trace(arrays["train"], jax.random.key(1))
-    p = gather(arrays["held_out"], ph, jax.random.key(4))
-    w = emitter_free_weights(p, emitted["held_out"])
-    m = w > 0
-    a = arrays["held_out"]
+        row = {"photons": n, "stored_mean": float(np.mean(stored)), "gather_radius": R,
+               "k": args.k, "fit_problems": len(fit_p), "eval_problems": len(all_eval),
+               "ref_noise": float(sum(np.sum(v["weights"][..., None] * v["ref_noise"])
+                                      for v in views)
+                                  / sum(3 * np.sum(v["weights"]) for v in views))}
+        table = {}
+        for fam, setting, model, kern, shape in heuristics(r_bs, fit_p):
+            table.setdefault(fam, {})[str(setting)] = {
+                "mse": held_mse(model, kern, shape), "kernel": kern, "model": model,
+                "shape": shape}
+        best = {}
+        for fam, t in table.items():
+            s = min(t, key=lambda s: t[s]["mse"])
+            best[fam] = {"setting": s, "mse": t[s]["mse"],
+                         "truncated_fraction": truncated_fraction(all_eval, t[s]["model"])}
+        row["heuristics"] = {fam: {s: t[s]["mse"] for s in t} for fam, t in table.items()}
+        row["heuristics_best"] = best
+        fam = min(best, key=lambda f: best[f]["mse"])
+        row["best_heuristic"] = {"family": fam, **best[fam]}
+        b = table[fam][best[fam]["setting"]]
+        fits = {}
+        r0 = 0.05 * r_bs
+        knn_adaptive = [(f"fit_knn{k}_adaptive", KNNAdaptiveRadius(
+            jnp.log(jnp.asarray([r0], jnp.float32)), jnp.asarray(0.0, jnp.float32), k), False)
+            for k in args.pilot_k]
+        for name, model, fit_shape in (
+            ("fit_global", model_for("global", 1, r0), False),
+            ("fit_adaptive", model_for("adaptive", 1, r0, 0.0), False),
+            ("fit_adaptive_shape", model_for("adaptive", 1, r0, 0.0), True),
+            *knn_adaptive,
+        ):
+            res = fit_radius(fit_p, fit_r, model=model, weights=fit_w, fit_shape=fit_shape,
+                             max_steps=args.max_steps)
+            fits[name] = dict(res.to_json(), held_out_mse=held_mse(res.model, "gaussian",
+                                                                    res.shape),
+                              held_out_truncated_fraction=truncated_fraction(all_eval, res.model),
+                              decomposition=decompose(views, res.model, "gaussian", res.shape))
+            fits[name]["vs_best_heuristic"] = fits[name]["held_out_mse"] / best[fam]["mse"]
+        row["fits"] = fits
+        row["best_heuristic"]["decomposition"] = decompose(views, b["model"], b["kernel"],
+                                                           b["shape"])
+        radii = np.geomspace(0.005 * r_bs, R, 16)
+        row["oracle_pixel_radius"] = {k: oracle_pixel_radius(views, radii, k, KERNELS[k].shape)
+                                      for k in ("gaussian", "box")}
+        row["oracle_pixel_radius"]["radii"] = radii.tolist()
+        fbest = min(fits, key=lambda f: fits[f]["held_out_mse"])
+        row["best_fit"] = fbest
+        row["fitted_vs_best_heuristic"] = fits[fbest]["vs_best_heuristic"]
+        rows.append(row)
+        print(json.dumps({"photons": n, "best_heuristic": {k: v for k, v in row[
+            "best_heuristic"].items()}, "fits": {f: (v["held_out_mse"], v["params"],
+                                                      v["decomposition"]) for f, v in fits.items()},
+                          "ratio": row["fitted_vs_best_heuristic"],
+                          "oracle": row["oracle_pixel_radius"]}, default=str))
+    out["radii"] = rows
+    return rows
+
+
+def kernel_study(args, out):
+    """Kernels at equal photon count and the heuristic radius on the first held-out view, summed
+    over every photon within the radius (no neighbour bound)."""
+    a = scene_arrays(view(args.size, *HELD_OUT[0]))[0]
+    ref, _, em = reference_pair(view(args.size, *HELD_OUT[0]), args.ref_spp)
+    m = em.max(-1) == 0
+    r_heur = 0.05 * 0.5 * float(scene_diagonal(a))
+    ph = jax.jit(lambda a, key: trace_photons(a, key=key, num_photons=args.photons[0],
+                                              max_depth=6))(a, jax.random.key(1))
 
     def kernel_image(a, ph, key, name, shape):
         vp = camera_points(a, key=key, spp=args.spp, max_depth=6, direct=False)
@@ -143,9 +282,7 @@ def main(argv=None):
         return jnp.mean(rad.reshape(args.size, args.size, args.spp, 3), axis=2)
 
     kernel_image = jax.jit(kernel_image, static_argnames=("name", "shape"))
-    kern = {}
-    imgs = {}
-    ref = refs["held_out"]
+    kern, imgs = {}, {}
     for name, K in KERNELS.items():
         img = np.asarray(kernel_image(a, ph, jax.random.key(4), name, K.shape))
         e = float(np.mean((img - ref)[m] ** 2))
@@ -154,8 +291,12 @@ def main(argv=None):
         imgs[name] = img
     out["kernels"] = kern
     print(kern)
+    return imgs, ref, m, (a, ph, r_heur, kernel_image)
 
-    # 3. voxel octree cache vs per-view gathers on an orbit
+
+def cache_study(args, out, ctx):
+    """Voxel octree cache vs per-view gathers on an orbit of views."""
+    _, ph, r_heur, kernel_image = ctx
     cache_fn = jax.jit(lambda ph: build_cache(ph, ph.valid, radius=r_heur, depth=6, num_levels=3,
                                               capacity=int(ph.valid.shape[0]), k=args.k))
     t = time.perf_counter()
@@ -196,8 +337,98 @@ def main(argv=None):
     out["cache"]["speedup_per_frame"] = out["cache"]["gather_frame_s"] / out["cache"][
         "cache_frame_s"]
     print(out["cache"])
+
+
+def timing_study(args, out):
+    """The issue's size: a global-radius LM fit on one ``--timing-size``^2 view (1 camera sample
+    per pixel) with ``--timing-photons`` photon paths. Wall time of each stage (the solve
+    compiled and not), the process's peak resident memory and XLA's buffers for the reverse-mode
+    gradient."""
+    size, n = args.timing_size, args.timing_photons
+    sc = view(size, *TRAIN[0])
+    a = scene_arrays(sc)[0]
+    t = {}
+    t0 = time.perf_counter()
+    ref = np.asarray(render(sc, spp=args.timing_ref_spp, integrator="path", seed=11,
+                            progress=False).image)
+    em = render(sc.replace(integrator=IntegratorSettings(type="path", max_depth=1)), spp=4,
+                seed=11, progress=False).image
+    t["reference_s"] = time.perf_counter() - t0
+    r_bs = 0.5 * float(scene_diagonal(a))
+    R = args.gather * r_bs
+    t0 = time.perf_counter()
+    ph = jax.block_until_ready(jax.jit(lambda a, key: trace_photons(
+        a, key=key, num_photons=n, max_depth=6))(a, jax.random.key(1)))
+    t["trace_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    p = jax.block_until_ready(jax.jit(lambda a, ph, key: view_problem(
+        a, ph, key=key, spp=1, max_depth=6, gather_radius=(R,), k=args.timing_k))(
+            a, ph, jax.random.key(3)))
+    t["gather_s"] = time.perf_counter() - t0
+    w = emitter_free_weights(p, em)
+    c0 = time.process_time()
+    res = fit_radius([p], [ref], model=model_for("global", 1, 0.05 * r_bs), weights=[w],
+                     max_steps=args.max_steps)
+    c1 = time.process_time()
+    res2 = fit_radius([p], [ref], model=model_for("global", 1, 0.05 * r_bs), weights=[w],
+                      max_steps=args.max_steps)
+    t["fit_s"] = res.time_s  # wall, compilation included
+    t["fit_compiled_s"] = res2.time_s
+    # CPU seconds of this process (both cores' work counts: an upper bound on the quiet wall
+    # time of the same work on one core), fit_radius as a whole (its MSE evaluations included)
+    t["fit_cpu_s"] = c1 - c0
+    t["fit_compiled_cpu_s"] = time.process_time() - c1
+    t["load_average"] = list(os.getloadavg())
+    out["timing"] = {
+        "size": size, "photons": n, "stored": int(ph.valid.sum()), "spp": 1, "k": args.timing_k,
+        "gather_radius": R, **t, "fit": res.to_json(),
+        "neighbour_overflow": float(jnp.mean(p.maps[0].overflow)),
+        "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        "gradient_memory": gradient_memory(p, ref, res.params()["radius"]),
+        "devices": len(jax.devices()),
+    }
+    print(out["timing"])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("results"))
+    ap.add_argument("--parts", nargs="+", default=["radii", "kernels", "cache"],
+                    choices=["radii", "kernels", "cache", "timing"])
+    ap.add_argument("--size", type=int, default=24)
+    ap.add_argument("--spp", type=int, default=4, help="camera samples per pixel of the views")
+    ap.add_argument("--ref-spp", type=int, default=1024, help="per reference (two are averaged)")
+    ap.add_argument("--photons", type=int, nargs="+", default=[5000, 20000, 80000])
+    ap.add_argument("--k", type=int, default=256)
+    ap.add_argument("--gather", type=float, default=0.3,
+                    help="gather radius, fraction of the bounding-sphere radius")
+    ap.add_argument("--train-views", type=int, default=3, choices=(1, 2, 3))
+    ap.add_argument("--fit-keys", type=int, default=2, help="photon sets fitted jointly")
+    ap.add_argument("--eval-keys", type=int, default=4, help="fresh photon sets evaluated")
+    ap.add_argument("--max-steps", type=int, default=60)
+    ap.add_argument("--pilot-k", type=int, nargs="*", default=[16, 64],
+                    help="k of the fitted k-NN-pilot adaptive radii")
+    ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")
+    ap.add_argument("--timing-size", type=int, default=256)
+    ap.add_argument("--timing-photons", type=int, default=1_000_000)
+    ap.add_argument("--timing-k", type=int, default=96)
+    ap.add_argument("--timing-ref-spp", type=int, default=64)
+    args = ap.parse_args(argv)
+    out = {"machine": {"python": platform.python_version(), "jax": jax.__version__,
+                       "devices": [str(d) for d in jax.devices()]},
+           "args": vars(args) | {"out": str(args.out)}}
+    rows, kern = [], None
+    if "radii" in args.parts:
+        rows = radius_study(args, out)
+    if "kernels" in args.parts or "cache" in args.parts:
+        kern = kernel_study(args, out)
+        if "cache" in args.parts:
+            cache_study(args, out, kern[3])
+    if "timing" in args.parts:
+        timing_study(args, out)
     write_json(args.out / "cone_fit.json", out)
-    plot(args.out / "cone_fit.png", sweep, imgs, refs["held_out"], w)
+    if rows or kern:
+        plot(args.out / "cone_fit.png", rows, kern)
 
 
 def gradient_memory(problem, ref, r):
@@ -216,7 +447,9 @@ def gradient_memory(problem, ref, r):
             "Q": q, "k": k}
 
 
-def plot(path, sweep, imgs, ref, w):
+def plot(path, rows, kern):
+    """Held-out MSE against photon count for the best heuristic of each family and the fits
+    (top left), and the kernels' images and signed differences at the heuristic radius."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -224,23 +457,30 @@ def plot(path, sweep, imgs, ref, w):
 
     from jaxray.io import atomic_path, linear_to_srgb
 
+    imgs, ref, m = (kern[0], kern[1], kern[2]) if kern else ({}, None, None)
     names = list(imgs)
-    fig, ax = plt.subplots(3, len(names) + 1, figsize=(2.2 * (len(names) + 1), 7))
-    n = [r["photons"] for r in sweep]
-    for key in ("mitsuba_5pct", "knn50", "fit_global", "fit_adaptive"):
-        ax[0, 0].loglog(n, [r[key] for r in sweep], "o-", label=key)
-    ax[0, 0].set_xlabel("photons")
-    ax[0, 0].set_ylabel("held-out MSE")
-    ax[0, 0].legend(fontsize=6)
+    fig, ax = plt.subplots(3, len(names) + 1, figsize=(2.2 * (len(names) + 1), 7), squeeze=False)
+    if rows:
+        n = [r["photons"] for r in rows]
+        for fam in rows[0]["heuristics_best"]:
+            ax[0, 0].loglog(n, [r["heuristics_best"][fam]["mse"] for r in rows], ".--", lw=0.8,
+                            label=fam)
+        for f in rows[0]["fits"]:
+            ax[0, 0].loglog(n, [r["fits"][f]["held_out_mse"] for r in rows], "o-", label=f)
+        ax[0, 0].loglog(n, [r["ref_noise"] for r in rows], "k:", label="reference noise")
+        ax[0, 0].set_xlabel("photons")
+        ax[0, 0].set_ylabel("held-out MSE")
+        ax[0, 0].legend(fontsize=5)
     for a in ax[0, 1:]:
         a.axis("off")
-    ax[1, 0].imshow(linear_to_srgb(ref))
-    ax[1, 0].set_title("reference", fontsize=8)
+    if ref is not None:
+        ax[1, 0].imshow(linear_to_srgb(ref))
+        ax[1, 0].set_title("reference", fontsize=8)
     ax[2, 0].axis("off")
     for i, name in enumerate(names):
         ax[1, i + 1].imshow(linear_to_srgb(imgs[name]))
         ax[1, i + 1].set_title(name, fontsize=7)
-        diff = (imgs[name] - ref).mean(-1) * (w > 0)
+        diff = (imgs[name] - ref).mean(-1) * m
         lim = max(float(np.abs(diff).max()), 1e-6)
         ax[2, i + 1].imshow(diff, cmap="RdBu_r", vmin=-lim, vmax=lim)
         ax[2, i + 1].set_title(f"diff (+-{lim:.2g})", fontsize=7)

@@ -14,6 +14,8 @@ from jaxray.cones.estimate import (
     AdaptiveRadius,
     ConeProblem,
     GlobalRadius,
+    KNNAdaptiveRadius,
+    KNNRadius,
     MapGather,
     PerMapRadius,
     kernel_sum,
@@ -224,6 +226,55 @@ def test_fit_adaptive_recovers_alpha(synthetic):
     np.testing.assert_allclose(
         problem_image(synthetic[0], again, "epanechnikov", 1.0),
         problem_image(synthetic[0], res.model, "epanechnikov", 1.0), rtol=1e-5)
+
+
+def test_knn_radius_is_jensens_estimate(synthetic):
+    """KNNRadius: each sample's radius is the brute-force distance to its k-th photon (the
+    gather radius where fewer are within it), and with the box kernel the estimate is Jensen's
+    (k - 1) Phi / (pi r_k^2) on a uniform-power photon set."""
+    p = synthetic[0]
+    mp = p.maps[0]
+    for k in (1, 8, 64):
+        (r,) = KNNRadius(k).radii(p)
+        d2 = np.asarray(mp.dist2[:, k - 1])
+        expect = np.where(np.isfinite(d2), np.sqrt(np.where(np.isfinite(d2), d2, 0)),
+                          float(mp.gather_radius))
+        np.testing.assert_allclose(np.asarray(r), expect, rtol=1e-6)
+    k = 16
+    (r,) = KNNRadius(k).radii(p)
+    est = np.asarray(kernel_sum("box", mp.dist2, r, jnp.asarray(1.0), mp.contrib))
+    full = np.asarray(mp.count) >= k
+    phi = np.asarray(mp.contrib[0, 0])  # every photon carries the same power here
+    n = est[full, 0] * np.pi * np.asarray(r)[full] ** 2 / phi[0]  # photons counted
+    assert np.all((np.abs(n - (k - 1)) < 1e-3) | (np.abs(n - k) < 1e-3)), n
+    assert np.mean(np.abs(n - (k - 1)) < 1e-3) > 0.5  # the edge photon mostly left out
+    np.testing.assert_allclose(est[full] / est[full, :1], np.broadcast_to(phi / phi[0],
+                               est[full].shape), rtol=1e-5)
+    with pytest.raises(ValueError, match="neighbour lists hold"):
+        KNNRadius(mp.dist2.shape[1] + 1).radii(p)
+
+
+def test_knn_adaptive_radius_limits_and_fit(synthetic):
+    """KNNAdaptiveRadius: beta = 0 is the fixed radius r_m, beta = 1 with r_m = R is the k-NN
+    radius; a fit recovers (r_m, beta) = (0.1, 0.6) from (0.2, 0), with finite gradients."""
+    p = synthetic[0]
+    R = float(p.maps[0].gather_radius)
+    fixed = KNNAdaptiveRadius(jnp.log(jnp.asarray([0.17])), jnp.asarray(0.0), 32)
+    np.testing.assert_allclose(np.asarray(fixed.radii(p)[0]), 0.17, rtol=1e-6)
+    knn = KNNAdaptiveRadius(jnp.log(jnp.asarray([R])), jnp.asarray(1.0), 32)
+    np.testing.assert_allclose(np.asarray(knn.radii(p)[0]), np.asarray(KNNRadius(32).radii(p)[0]),
+                               rtol=1e-5)
+    true = KNNAdaptiveRadius(jnp.log(jnp.asarray([0.1])), jnp.asarray(0.6), 32)
+    refs = [np.asarray(problem_image(v, true, "gaussian", 4.0)) for v in synthetic]
+    start = KNNAdaptiveRadius(jnp.log(jnp.asarray([0.2])), jnp.asarray(0.0), 32)
+    res = fit_radius(synthetic, refs, model=start, max_steps=200)
+    q = res.params()
+    assert q["model"] == "knn_adaptive" and q["k"] == 32
+    assert q["radius"][0] == pytest.approx(0.1, rel=1e-2) and q["beta"] == pytest.approx(0.6, abs=1e-2)
+    # the loss curve: one training MSE per solver evaluation, from the initial to the final MSE
+    assert res.history[0] == pytest.approx(res.initial_mse, rel=1e-4)
+    assert res.history[-1] == pytest.approx(res.final_mse, rel=1e-2, abs=1e-12)
+    assert len(res.history) >= res.iterations and np.all(np.isfinite(res.history))
 
 
 def test_fit_against_true_irradiance_generalises():

@@ -351,6 +351,68 @@ class AdaptiveRadius(eqx.Module):
         }
 
 
+class KNNRadius(eqx.Module):
+    """Jensen's k-nearest-neighbour radius, the heuristic the fitted models are compared with:
+    each sample's radius is the distance to its ``k``-th photon of the map (the gather radius
+    where fewer lie within it). With the box kernel the ``k``-th photon sits on the support's
+    edge and is left out (unless rounding puts it inside): the estimate is ``(k - 1) / (pi
+    r_k^2)``, unbiased on a constant density. Nothing to fit (the radii jump as photons
+    reorder)."""
+
+    k: int = eqx.field(static=True)
+
+    def __check_init__(self):
+        if self.k < 1:
+            raise ValueError(f"KNNRadius: k is {self.k}; expected >= 1")
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        out = []
+        for mp in problem.maps:
+            if mp.dist2.shape[1] < self.k:
+                raise ValueError(
+                    f"KNNRadius: k is {self.k} but the neighbour lists hold {mp.dist2.shape[1]}"
+                )
+            d2 = mp.dist2[:, self.k - 1]
+            out.append(jnp.where(jnp.isfinite(d2), jnp.sqrt(jnp.where(jnp.isfinite(d2), d2, 0.0)),
+                                 mp.gather_radius))
+        return tuple(out)
+
+    def describe(self) -> dict:
+        return {"model": "knn", "k": self.k}
+
+
+class KNNAdaptiveRadius(eqx.Module):
+    """A density-adaptive radius with the k-NN distance as its pilot, per map:
+    ``r(x) = r_m (d_k(x) / R)^beta`` with ``d_k`` the distance to the ``k``-th photon (``R``, the
+    gather radius, where fewer lie within it) and learnable ``log r_m`` and ``beta``. ``beta = 0``
+    is a fixed radius ``r_m``, ``beta = 1`` with ``r_m = c R`` is ``c`` times the k-NN radius;
+    in between, the radius follows the density less than the k-NN radius does (whose own noise it
+    then inherits less). Unlike :class:`AdaptiveRadius` no statistic of the view enters: a point
+    gets the same radius in every view."""
+
+    log_radius: Float[Array, " n"]
+    beta: Float[Array, ""]
+    k: int = eqx.field(static=True)
+
+    def __check_init__(self):
+        if self.k < 1:
+            raise ValueError(f"KNNAdaptiveRadius: k is {self.k}; expected >= 1")
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        d = KNNRadius(self.k).radii(problem)
+        out = []
+        for i, (mp, dk) in enumerate(zip(problem.maps, d, strict=True)):
+            log_u = jnp.log(jnp.clip(dk / mp.gather_radius, R_MIN, 1.0))
+            log_r = self.log_radius[i] + self.beta * log_u
+            out.append(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))))
+        return tuple(out)
+
+    def describe(self) -> dict:
+        return {"model": "knn_adaptive", "k": self.k,
+                "radius": [float(x) for x in jnp.exp(self.log_radius)],
+                "beta": float(self.beta)}
+
+
 def radius_model(spec: dict, num_maps: int):
     """A radius model from its ``describe()`` dict (e.g. a fit result's ``params``)."""
     from .._errors import ConfigError

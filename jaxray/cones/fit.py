@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jax import lax
 from jaxtyping import Array, Float
 
 from .._errors import ConfigError, JaxrayError
@@ -58,6 +59,10 @@ class FitResult:
     #: while more photons were within the gather radius: their sums are truncated (gather again
     #: with a larger ``k``).
     truncated_fraction: float
+    #: The training MSE at every point the solver evaluated, in order (the first is the start;
+    #: Levenberg-Marquardt evaluates one point per step, rejected trial steps included): the loss
+    #: curve.
+    history: list = dataclasses.field(default_factory=list)
 
     def params(self) -> dict:
         return dict(self.model.describe(), kernel=self.kernel, shape=self.shape)
@@ -73,6 +78,7 @@ class FitResult:
             "time_s": self.time_s,
             "at_gather_radius": self.at_gather_radius,
             "truncated_fraction": self.truncated_fraction,
+            "history": list(self.history),
         }
 
 
@@ -181,13 +187,20 @@ def fit_radius(
         s = lo + jnp.exp(log_s) if fit_shape else jnp.asarray(shape0, jnp.float32)
         return eqx.combine(p, static), s
 
+    history: list[float] = []
+
+    def record(loss):
+        history.append(float(loss) * rms * rms)  # the weighted MSE
+
     def residuals(y, args):
         probs, rs, sw = args
         m, s = unpack(y)
         out = []
         for p, r, w in zip(probs, rs, sw, strict=True):
             out.append(((problem_image(p, m, kernel, s) - r) * (w * scale)).ravel())
-        return jnp.concatenate(out) / math.sqrt(max(n_total, 1.0))
+        res = jnp.concatenate(out) / math.sqrt(max(n_total, 1.0))
+        jax.debug.callback(record, jnp.sum(lax.stop_gradient(res) ** 2))
+        return res
 
     def objective(y, args):
         res = residuals(y, args)
@@ -231,6 +244,7 @@ def fit_radius(
         time_s=elapsed,
         at_gather_radius=at_edge,
         truncated_fraction=truncated_fraction(problems, fitted),
+        history=history,
     )
 
 
