@@ -360,6 +360,51 @@ def test_run_table_notebook_executes(killed_and_resumed, monkeypatch):
     assert namespace["result"].rendered == [] and len(namespace["rows"]) == N_RUNS
 
 
+def _execute_notebook(name, monkeypatch, tmp_path) -> dict:
+    """Run a notebook's code cells top to bottom at its small size (JAXRAY_NOTEBOOK_SMALL)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setenv("JAXRAY_NOTEBOOK_SMALL", "1")
+    monkeypatch.setenv("JAXRAY_NOTEBOOK_OUT", str(tmp_path))
+    namespace: dict = {}
+    for src in _code_cells(ROOT / "notebooks" / name):
+        exec(compile(src, name, "exec"), namespace)  # noqa: S102
+    plt.close("all")
+    return namespace
+
+
+@pytest.mark.slow  # four integrator compiles (~1 min quiet, several on a loaded machine)
+def test_caustic_notebook_executes(monkeypatch, tmp_path):
+    """Notebook 3 at 16x16: every method logs a finite error curve, one point per pass, in
+    increasing time; on the caustic both photon-mapping methods end below path tracing's MSE."""
+    ns = _execute_notebook("03_photons_vs_path.ipynb", monkeypatch, tmp_path)
+    curves = ns["curves"]
+    assert set(curves) == set(ns["METHODS"])
+    for log in curves.values():
+        t, e = np.asarray(log).T
+        assert len(t) == ns["SPP"] // 4 and np.all(np.diff(t) > 0) and np.all(np.isfinite(e))
+    final = {name: log[-1][1] for name, log in curves.items()}
+    assert final["SPPM"] < final["path tracing"], final
+    assert final["photon map, Gaussian cone"] < final["path tracing"], final
+
+
+@pytest.mark.slow  # references, photon tracing and two fits (~1 min quiet)
+def test_cone_fit_notebook_executes(monkeypatch, tmp_path):
+    """Notebook 4 at 16x16: the fit lowers the training MSE, its loss curve starts at the
+    initial MSE and ends at the final one, and the files it reads back exist."""
+    ns = _execute_notebook("04_cone_fit.ipynb", monkeypatch, tmp_path)
+    rep = ns["report"]
+    hist = rep["rounds"][0]["history"]
+    assert rep["final_mse"] < rep["initial_mse"]
+    assert hist[0] == pytest.approx(rep["initial_mse"], rel=1e-3)
+    assert rep["rounds"][-1]["history"][-1] == pytest.approx(rep["final_mse"], rel=1e-2)
+    assert all(np.isfinite(h) for r in rep["rounds"] for h in r["history"])
+    assert (tmp_path / "fit.json").is_file()
+
+
 def test_docs_example_config_plans(tmp_path):
     """The example in docs/experiments.md is a valid experiment."""
     import re
