@@ -1,6 +1,8 @@
 """Numerical stability stress report: translation/scale sweeps of every scene case in
-``tests.stress.SCENE_CASES`` (image difference vs the untransformed render per magnitude),
-degenerate-ray cases, pathological lights and materials under ``jax_debug_nans``, float32 vs
+``tests.stress.SCENE_CASES`` (image difference vs the untransformed render per magnitude), with
+the default world-origin rebasing of ``scene_arrays`` and in raw world coordinates
+(``origin=None``: what the spawn offsets alone achieve), the far-apart cases of
+``tests.stress.FAR_CASES`` under each rebasing origin, degenerate-ray cases, pathological lights and materials under ``jax_debug_nans``, float32 vs
 float64 (renders and primary hits), and the bad-input corpus through the CLI.
 
     python experiments/stress.py [--out results] [--quick]
@@ -29,6 +31,9 @@ import jax
 import jaxray
 from jaxray.io import write_json
 from tests.stress import (
+    FAR_CASES,
+    FAR_DISTANCES,
+    ORIGINS,
     RENDERER,
     SCALES,
     SCENE_CASES,
@@ -38,6 +43,7 @@ from tests.stress import (
     pathological_lights,
     pathological_materials,
     rel_mse,
+    run_far_case,
     run_scene_case,
 )
 
@@ -56,23 +62,37 @@ def _atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def sweep_cases(translations, scales) -> dict:
+def sweep_cases(translations, scales, origin="bounds") -> dict:
+    """Each case translated and scaled, arrays rebased on ``origin`` (None: raw world
+    coordinates), against the untransformed render with the same origin option."""
     out = {}
     for name, case in SCENE_CASES.items():
         t0 = time.perf_counter()
-        ref = run_scene_case(case)
-        rows = [_strip(ref)]
-        for tr in translations[1:]:
-            rows.append(_strip(run_scene_case(case, translate=tr, reference=ref["_image"])))
-        srows = [_strip(run_scene_case(case, scale=s, reference=ref["_image"])) for s in scales]
+        ref = run_scene_case(case, origin=origin)
+        kw = {"reference": ref["_image"], "origin": origin}
         out[name] = {
             "description": case.description,
-            "translate": rows,
-            "scale": srows,
+            "translate": [_strip(ref)]
+            + [_strip(run_scene_case(case, translate=t, **kw)) for t in translations[1:]],
+            "scale": [_strip(run_scene_case(case, scale=s, **kw)) for s in scales],
             "time_s": time.perf_counter() - t0,
         }
-        print(f"  {name}: {time.perf_counter() - t0:.1f} s", flush=True)
+        print(f"  {name} (origin {origin}): {time.perf_counter() - t0:.1f} s", flush=True)
     return out
+
+
+def far_cases(distances) -> dict:
+    """Leaking pixels of every far-apart case per distance and rebasing origin."""
+    return {
+        name: {
+            "description": case.description,
+            "rows": [
+                {"distance": d} | {k: run_far_case(case, d, o) for k, o in ORIGINS.items()}
+                for d in distances
+            ],
+        }
+        for name, case in FAR_CASES.items()
+    }
 
 
 def largest_ok(rows, key="ok"):
@@ -231,7 +251,9 @@ def bad_inputs() -> dict:
     return {"tried": tried, "clear": clear, "unclear": unclear}
 
 
-def figure(path: Path, cases: dict) -> None:
+def figure(path: Path, cases: dict, raw: dict) -> None:
+    """Rel. MSE vs translation and scale (rebased solid, raw world coordinates dashed), and the
+    leak / acne pixel counts of both."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -242,37 +264,42 @@ def figure(path: Path, cases: dict) -> None:
         (axes[0], "translate", "translation (scene units)"),
         (axes[1], "scale", "scale factor"),
     ):
-        for name, c in cases.items():
-            rows = [r for r in c[what] if r[what] != (0.0 if what == "translate" else 1.0)]
-            ax.loglog(
-                [r[what] for r in rows],
-                [max(r["rel_mse_vs_untransformed"], 1e-16) for r in rows],
-                "o-",
-                label=name,
-            )
+        for k, name in enumerate(cases):
+            for sweep, ls, tag in ((cases, "o-", ""), (raw, "x--", " raw")):
+                rows = [
+                    r for r in sweep[name][what] if r[what] != (0.0 if what == "translate" else 1.0)
+                ]
+                ax.loglog(
+                    [r[what] for r in rows],
+                    [max(r["rel_mse_vs_untransformed"], 1e-16) for r in rows],
+                    ls,
+                    color=f"C{k}",
+                    label=name + tag,
+                )
         ax.axhline(1e-3, color="k", ls="--", lw=0.8, label="1e-3")
         ax.set_xlabel(label)
-        ax.set_ylabel("rel. MSE vs the untransformed render")
-        ax.legend(fontsize=7)
-        ax.set_title(f"float32 scenes, {what}")
+        ax.set_ylabel("rel. MSE vs the untransformed render (floor 1e-16)")
+        ax.legend(fontsize=6, ncol=2)
+        ax.set_title(f"{what}: solid rebased, dashed raw")
     ax = axes[2]
-    rows = [r for r in cases["closed_box"]["translate"] if r["translate"] > 0]
-    ax.semilogx(
-        [r["translate"] for r in rows],
-        [r["leak_pixels"] for r in rows],
-        "o-",
-        label="closed box: leaking pixels",
-    )
-    for key, mk in (("lit_plane", "s-"), ("lit_plane_grazing", "^--")):
-        rows = [r for r in cases[key]["translate"] if r["translate"] > 0]
-        ax.semilogx(
-            [r["translate"] for r in rows],
-            [r["dark_pixels"] for r in rows],
-            mk,
-            label=f"{key}: acne pixels",
-        )
+    for sweep, ls, tag in ((cases, "-", ""), (raw, "--", " raw")):
+        for k, (key, col) in enumerate(
+            (
+                ("closed_box", "leak_pixels"),
+                ("lit_plane", "dark_pixels"),
+                ("lit_plane_grazing", "dark_pixels"),
+            )
+        ):
+            rows = [r for r in sweep[key]["translate"] if r["translate"] > 0]
+            ax.semilogx(
+                [r["translate"] for r in rows],
+                [r[col] for r in rows],
+                "o" + ls,
+                color=f"C{k}",
+                label=f"{key}: {col.split('_')[0]} pixels{tag}",
+            )
     ax.set_xlabel("translation (scene units)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     ax.set_title("light leaks and acne")
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".png")
@@ -282,7 +309,60 @@ def figure(path: Path, cases: dict) -> None:
     os.replace(tmp, path)
 
 
+def _case_tables(c: dict, label: str) -> list[str]:
+    """Per-magnitude tables of one sweep (``res['cases']`` or ``res['cases_raw']``)."""
+    L = [
+        "",
+        f"## Image difference vs the untransformed render (rel. MSE), {label}",
+        "",
+        "| translation | " + " | ".join(c) + " |",
+        "|---|" + "---|" * len(c),
+    ]
+    for i, r in enumerate(next(iter(c.values()))["translate"]):
+        L.append(
+            f"| {r['translate']:g} | "
+            + " | ".join(f"{x['translate'][i]['rel_mse_vs_untransformed']:.2e}" for x in c.values())
+            + " |"
+        )
+    L += ["", "| scale | " + " | ".join(c) + " |", "|---|" + "---|" * len(c)]
+    for i, r in enumerate(next(iter(c.values()))["scale"]):
+        L.append(
+            f"| {r['scale']:g} | "
+            + " | ".join(f"{x['scale'][i]['rel_mse_vs_untransformed']:.2e}" for x in c.values())
+            + " |"
+        )
+    L += [
+        "",
+        (
+            "Same seed at every magnitude, so the numbers are the transform's effect, not noise. "
+            "closed_box: the untransformed render is black, so this is the absolute MSE (leaks)."
+        ),
+    ]
+    for what, head in (("translate", "translation"), ("scale", "scale")):
+        L += [
+            "",
+            f"## {head.capitalize()}, {label}",
+            "",
+            (
+                f"| {head} | cornell rel. MSE | furnace mean rel. err | closed box leak px | "
+                "lit plane acne px (min ratio) | grazing-lit plane acne px (min ratio) | NaN/Inf px |"
+            ),
+            "|---|---|---|---|---|---|---|",
+        ]
+        for i, r in enumerate(c["cornell"][what]):
+            fu, cb = c["furnace"][what][i], c["closed_box"][what][i]
+            lp, gz = c["lit_plane"][what][i], c["lit_plane_grazing"][what][i]
+            nf = sum(x[what][i]["nonfinite_pixels"] for x in c.values())
+            L.append(
+                f"| {r[what]:g} | {r['rel_mse']:.2e} | {fu['rel_err_mean']:.2e} | "
+                f"{cb['leak_pixels']} | {lp['dark_pixels']} ({lp['min_ratio']:.3f}) | "
+                f"{gz['dark_pixels']} ({gz['min_ratio']:.3f}) | {nf} |"
+            )
+    return L
+
+
 def report_md(res: dict) -> str:
+    s, sr = res["summary"], res["summary_raw"]
     L = [
         "# Numerical stability stress report",
         "",
@@ -294,105 +374,66 @@ def report_md(res: dict) -> str:
         "## Summary",
         "",
         (
-            f"- cases run: {res['n_cases']} (scene cases x transforms: {res['n_scene_runs']}, "
+            f"- cases run: {res['n_cases']} (scene cases x transforms, rebased and raw: "
+            f"{res['n_scene_runs']}, far-apart cases x distances x origins: {res['n_far_runs']}, "
             f"degenerate ray cases: {len(res['degenerate'])}, pathological scenes: "
             f"{len(res['pathological'])}, float64: 1, bad inputs: {res['bad_inputs']['tried']})"
         ),
         f"- NaN/Inf found (goal 0): {res['nan_inf_total']}",
-        f"- light leaks found (goal 0): {res['leaks_total']} leaking pixels over all transforms "
-        f"(all at translations >= {res['first_leak']:g})"
-        if res["leaks_total"]
-        else "- light leaks found (goal 0): 0",
         (
-            f"- largest translation with Cornell box rel. MSE <= 1e-3: **{res['cornell_largest_ok']:g}**"
-            " (mm)"
+            '- scene positions are rebased (default `scene_arrays(origin="bounds")`: relative to '
+            "the centre of the scene's bounds, subtracted in float64 before the float32 cast); "
+            "the raw columns switch it off (`origin=None`)"
         ),
-        (
-            f"- largest translation with the furnace within 1% of analytic: "
-            f"**{res['furnace_largest_ok']:g}** (cavity radius 1)"
-        ),
-        "- largest translation with rel. MSE <= 1e-3 vs the untranslated render (it and every "
-        "smaller one): "
-        + ", ".join(f"{k} **{v:g}**" for k, v in res["largest_within_1e-3"].items()),
+    ]
+    for tag, x in (("rebased", s), ("raw world coordinates", sr)):
+        L += [
+            (
+                f"- {tag}: light leaks (goal 0) {x['leaks_total']} leaking pixels over all "
+                "transforms"
+                + (f" (from translation {x['first_leak']:g})" if x["leaks_total"] else "")
+                + f"; largest translation with Cornell box rel. MSE <= 1e-3 **{x['cornell_largest_ok']:g}**"
+                f" (mm), with the furnace within 1% **{x['furnace_largest_ok']:g}** (radius 1), "
+                f"closed box without leaks **{x['closed_box_largest_ok']:g}**"
+            ),
+            (
+                f"- {tag}: largest translation with rel. MSE <= 1e-3 vs the untranslated render "
+                "(it and every smaller one): "
+                + ", ".join(f"{k} **{v:g}**" for k, v in x["largest_within_1e-3"].items())
+            ),
+        ]
+    L += [
         (
             f"- bad inputs tried: {res['bad_inputs']['tried']}, clear errors (exit 2, one line naming "
             f"the file and field/line, nothing written): {res['bad_inputs']['clear']}"
         ),
-        "",
-        "## Image difference vs the untransformed render (rel. MSE), per magnitude",
-        "",
-        "| translation | " + " | ".join(res["cases"]) + " |",
-        "|---|" + "---|" * len(res["cases"]),
     ]
-    for i, r in enumerate(next(iter(res["cases"].values()))["translate"]):
-        L.append(
-            f"| {r['translate']:g} | "
-            + " | ".join(
-                f"{c['translate'][i]['rel_mse_vs_untransformed']:.2e}"
-                for c in res["cases"].values()
-            )
-            + " |"
-        )
-    L += ["", "| scale | " + " | ".join(res["cases"]) + " |", "|---|" + "---|" * len(res["cases"])]
-    for i, r in enumerate(next(iter(res["cases"].values()))["scale"]):
-        L.append(
-            f"| {r['scale']:g} | "
-            + " | ".join(
-                f"{c['scale'][i]['rel_mse_vs_untransformed']:.2e}" for c in res["cases"].values()
-            )
-            + " |"
-        )
+    L += _case_tables(res["cases"], "rebased (default)")
+    L += _case_tables(res["cases_raw"], "raw world coordinates (origin=None)")
     L += [
         "",
-        (
-            "Same seed at every magnitude, so the numbers are the transform's effect, not noise. "
-            "closed_box: the untransformed render is black, so this is the absolute MSE (leaks)."
-        ),
-        "",
-        "## Translation (rel. MSE = sum (x-y)^2 / sum y^2 vs the untranslated render, same seed)",
+        "## Parts of one scene far apart (leaking pixels of 64, goal 0)",
         "",
         (
-            "| translation | cornell rel. MSE | furnace mean rel. err | closed box leak px | "
-            "lit plane acne px (min ratio) | grazing-lit plane acne px (min ratio) | NaN/Inf px |"
+            "Rebasing moves one point to the origin; what is far from it keeps the float spacing "
+            "of its distance. `bounds`: the centre of the scene's bounds (default), `camera`: the "
+            "camera position (pbrt-v4's camera-world space), `raw`: no rebasing."
         ),
-        "|---|---|---|---|---|---|---|",
     ]
-    c = res["cases"]
-    for i, r in enumerate(c["cornell"]["translate"]):
-        fu, cb, lp = (
-            c["furnace"]["translate"][i],
-            c["closed_box"]["translate"][i],
-            c["lit_plane"]["translate"][i],
-        )
-        gz = c["lit_plane_grazing"]["translate"][i]
-        nf = sum(x["translate"][i]["nonfinite_pixels"] for x in c.values())
-        L.append(
-            f"| {r['translate']:g} | {r['rel_mse']:.2e} | {fu['rel_err_mean']:.2e} | "
-            f"{cb['leak_pixels']} | {lp['dark_pixels']} ({lp['min_ratio']:.3f}) | "
-            f"{gz['dark_pixels']} ({gz['min_ratio']:.3f}) | {nf} |"
-        )
-    L += [
-        "",
-        "## Scale",
-        "",
-        (
-            "| scale | cornell rel. MSE | furnace mean rel. err | closed box leak px |"
-            " lit plane acne px | grazing-lit plane acne px | NaN/Inf px |"
-        ),
-        "|---|---|---|---|---|---|---|",
-    ]
-    for i, r in enumerate(c["cornell"]["scale"]):
-        fu, cb, lp = (
-            c["furnace"]["scale"][i],
-            c["closed_box"]["scale"][i],
-            c["lit_plane"]["scale"][i],
-        )
-        gz = c["lit_plane_grazing"]["scale"][i]
-        nf = sum(x["scale"][i]["nonfinite_pixels"] for x in c.values())
-        L.append(
-            f"| {r['scale']:g} | {r['rel_mse']:.2e} | {fu['rel_err_mean']:.2e} | "
-            f"{cb['leak_pixels']} | {lp['dark_pixels']} | {gz['dark_pixels']} | {nf} |"
-        )
+    for name, fc in res["far"].items():
+        L += [
+            "",
+            f"**{name}**: {fc['description']}",
+            "",
+            "| distance | " + " | ".join(ORIGINS) + " |",
+            "|---|" + "---|" * len(ORIGINS),
+        ]
+        for r in fc["rows"]:
+            L.append(
+                f"| {r['distance']:g} | "
+                + " | ".join(f"{r[k]['leak_pixels']} (max {r[k]['max']:.3g})" for k in ORIGINS)
+                + " |"
+            )
     L += [
         "",
         "## Degenerate rays (BVH vs brute-force oracle, float32)",
@@ -458,38 +499,59 @@ def report_md(res: dict) -> str:
         "## Notes",
         "",
         (
-            "- Spawn offsets are Waechter & Binder integer-ULP offsets along the geometric normal "
-            "(16 float spacings of each coordinate, 1/65536 near zero; `jaxray/geometry/frame.py`): "
-            "a wall thinner than 16 spacings of its coordinates is tunnelled (the half-size-1 box is "
-            "64 spacings thick at 3e5). Leaks that remain at >= 1e5 come from hit points interpolated "
-            "a spacing past a box edge and from the point light 0.01 outside the wall, which rounds "
-            "onto the wall in float32 beyond ~1.3e5."
+            "- Rebased translations are exact: the moved scene's float64 positions minus its "
+            "moved bounds centre are the unmoved ones bit for bit, so every device array but "
+            "`origin` is bit-identical (`tests/stress/test_rebase.py`) and so is every image."
         ),
         (
-            "- The furnace error from ~1e4 (and at scale 1e-4) is the light end of shadow rays: they "
-            "stop at `1 - SHADOW_EPSILON` of the segment but the light sample is not offset off the "
-            "emitter, so short segments far from the origin are blocked by the emitter itself "
-            "(measured: SHADOW_EPSILON 1e-2 brings 1e4 to 0.09%); fix in path.py: offset the light "
-            "sample with offset_origin(y, n_light, p - y)."
+            "- Raw world coordinates: spawn offsets are Waechter & Binder integer-ULP offsets "
+            "along the geometric normal (16 float spacings of each coordinate, 1/65536 near zero; "
+            "`jaxray/geometry/frame.py`), but a size-1 object cannot be represented at 1e5-1e6 "
+            "(spacing 0.008-0.06): the closed box leaks and the furnace gains energy there."
+        ),
+        (
+            "- Scale 1e-4 (furnace): below |x| = 1/32 the spawn offset is the absolute floor "
+            "1/65536, 15 % of the radius-1e-4 cavity; rebasing does not change it (strict xfail)."
+        ),
+        (
+            "- far_lamp: shadow rays to a point light end at `1 - SHADOW_EPSILON` (8.9e-4) of "
+            "their length, so a light ~1e3 or more away stops short of a housing 1 unit around "
+            "the light: light escapes with every origin (strict xfail; in "
+            "`jaxray/integrators/path.py`, measured: `SHADOW_EPSILON = 16 * 2^-24` closes it at "
+            "1e4 and 1e5)."
         ),
         (
             "- Woop's watertight test forms products ~|x|^2 (edges) and ~|x|^3 (T): coordinates "
             "relative to the ray origin outside ~[1e-12, 1e12] give misses (never NaN)."
-        ),
-        (
-            "- Known bug (xfail(strict=True) in tests/stress/test_debug_nans.py): BVH leaf "
-            "references bit-cast into the float node rows are NaN patterns, so building a scene "
-            "under jax_debug_nans raises (traversal runs clean)."
         ),
         "",
     ]
     return "\n".join(L)
 
 
+def _summary(cases: dict) -> dict:
+    leaks = [(r["translate"], r["leak_pixels"]) for r in cases["closed_box"]["translate"]]
+    leaks += [(0.0, r["leak_pixels"]) for r in cases["closed_box"]["scale"]]
+    return {
+        "largest_within_1e-3": {
+            k: largest_ok(
+                [r | {"ok3": r["rel_mse_vs_untransformed"] <= 1e-3} for r in c["translate"]], "ok3"
+            )
+            for k, c in cases.items()
+        },
+        "cornell_largest_ok": largest_ok(cases["cornell"]["translate"]),
+        "furnace_largest_ok": largest_ok(cases["furnace"]["translate"]),
+        "closed_box_largest_ok": largest_ok(cases["closed_box"]["translate"]),
+        "lit_plane_largest_ok": largest_ok(cases["lit_plane"]["translate"]),
+        "leaks_total": int(sum(n for _, n in leaks)),
+        "first_leak": min([t for t, n in leaks if n] or [0.0]),
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results")
-    ap.add_argument("--quick", action="store_true", help="4 translations only")
+    ap.add_argument("--quick", action="store_true", help="4 translations, 3 far-apart distances")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -497,6 +559,9 @@ def main(argv=None) -> int:
     translations = QUICK if args.quick else SWEEP
     print("scene cases", flush=True)
     cases = sweep_cases(translations, SCALES)
+    raw = sweep_cases(translations, SCALES, origin=None)
+    print("far-apart cases", flush=True)
+    far = far_cases(FAR_DISTANCES[::2] if args.quick else FAR_DISTANCES)
     print("degenerate rays", flush=True)
     deg = degenerate_rays()
     print("pathological lights and materials", flush=True)
@@ -505,13 +570,9 @@ def main(argv=None) -> int:
     f64 = float64_comparison()
     print("bad inputs", flush=True)
     bad = bad_inputs()
-    leaks = [(r["translate"], r["leak_pixels"]) for r in cases["closed_box"]["translate"]]
-    leaks += [(0.0, r["leak_pixels"]) for r in cases["closed_box"]["scale"]]
-    nan_inf = sum(
-        r["nonfinite_pixels"] + r["nonfinite_samples"]
-        for c in cases.values()
-        for r in c["translate"] + c["scale"]
-    )
+    sweeps = [r for cs in (cases, raw) for c in cs.values() for r in c["translate"] + c["scale"]]
+    far_rows = [r[k] for fc in far.values() for r in fc["rows"] for k in ORIGINS]
+    nan_inf = sum(r["nonfinite_pixels"] + r["nonfinite_samples"] for r in sweeps + far_rows)
     nan_inf += sum(v["nan_t"] + v["nonfinite_uv"] for v in deg.values())
     nan_inf += sum(
         abs(p["nonfinite_samples"] or 0) + (p["nonfinite_pixels"] or 0) for p in path.values()
@@ -522,31 +583,26 @@ def main(argv=None) -> int:
         "machine": f"{platform.machine()} {os.cpu_count()} CPUs, {len(jax.devices())} devices",
         "load_avg": os.getloadavg(),
         "cases": cases,
+        "cases_raw": raw,
+        "summary": _summary(cases),
+        "summary_raw": _summary(raw),
+        "far": far,
         "degenerate": deg,
         "pathological": path,
         "bad_inputs": bad,
-        "largest_within_1e-3": {
-            k: largest_ok(
-                [r | {"ok3": r["rel_mse_vs_untransformed"] <= 1e-3} for r in c["translate"]], "ok3"
-            )
-            for k, c in cases.items()
-        },
         "float64": f64,
-        "cornell_largest_ok": largest_ok(cases["cornell"]["translate"]),
-        "furnace_largest_ok": largest_ok(cases["furnace"]["translate"]),
-        "closed_box_largest_ok": largest_ok(cases["closed_box"]["translate"]),
-        "lit_plane_largest_ok": largest_ok(cases["lit_plane"]["translate"]),
         "nan_inf_total": int(nan_inf),
-        "leaks_total": int(sum(n for _, n in leaks)),
-        "first_leak": min([t for t, n in leaks if n] or [0.0]),
-        "n_scene_runs": sum(len(c["translate"]) + len(c["scale"]) for c in cases.values()),
+        "n_scene_runs": len(sweeps),
+        "n_far_runs": len(far_rows),
         "compiles": RENDERER.compiles,
     }
-    res["n_cases"] = res["n_scene_runs"] + len(deg) + len(path) + 1 + bad["tried"]
+    res["n_cases"] = (
+        res["n_scene_runs"] + res["n_far_runs"] + len(deg) + len(path) + 1 + bad["tried"]
+    )
     res["time_s"] = time.perf_counter() - t0
     write_json(out / "stress.json", res)
     _atomic_write_text(out / "stress.md", report_md(res))
-    figure(out / "stress_translation.png", cases)
+    figure(out / "stress_translation.png", cases, raw)
     print(f"wrote {out}/stress.json, stress.md, stress_translation.png in {res['time_s']:.0f} s")
     return 0
 
