@@ -143,8 +143,8 @@ def float64_comparison(spp: int = 64) -> dict:
             "error": f"{type(e).__name__}: {e}"[:2000],
             "traceback": traceback.format_exc()[-3000:],
         }
-    # Under x64 jax.random.uniform draws float64 numbers with different bits, so the same seed is a
-    # different sample set: compare against the float32 seed-to-seed noise floor.
+    # jaxray.sampler draws the same float32 uniforms for a seed in both renders, so the difference
+    # is the arithmetic's; the float32 seed-to-seed difference gives the noise scale.
     img32b, _ = RENDERER.render(scene, spp=spp, seed=1)
     return {
         "ok": True,
@@ -475,13 +475,12 @@ def report_md(res: dict) -> str:
     if f["ok"]:
         L.append(
             f"The float64 path runs (scene_arrays dtype=float64 + float64 BVH under "
-            f"jax.enable_x64). Same seed is NOT the same sample set (jax.random.uniform draws "
-            f"different float64 numbers under x64), so the difference is compared with the "
-            f"float32 seed-to-seed noise: rel. MSE f64 vs f32 {f['rel_mse']:.2e}, f32 seed 1 vs "
+            f"jax.enable_x64). Same seed, same float32 uniforms (jaxray.sampler), so the "
+            f"difference is the arithmetic's; the float32 seed-to-seed difference gives the "
+            f"noise scale: rel. MSE f64 vs f32 {f['rel_mse']:.2e}, f32 seed 1 vs "
             f"seed 0 {f['noise_floor_rel_mse']:.2e}; image means {f['mean32']:.6f} / "
             f"{f['mean32_seed1']:.6f} (f32 seeds 0/1), {f['mean64']:.6f} (f64); non-finite "
-            f"samples in f64: {f['nonfinite_samples64']}. A sample-exact render comparison needs "
-            f"float32 random numbers in the float64 render (integrators/path.py _uniforms)."
+            f"samples in f64: {f['nonfinite_samples64']}."
         )
         h = f["primary_hits"]
         L.append("")
