@@ -57,10 +57,10 @@ def write_image(path: str | os.PathLike, image: np.ndarray) -> Path:
             with OpenEXR.File(header, {"RGB": np.ascontiguousarray(image)}) as f:
                 f.write(str(tmp))
         elif suffix == ".png":
-            import matplotlib.image
+            from PIL import Image  # (matplotlib's imsave wraps it; importing matplotlib takes ~1 s)
 
             rgb8 = np.round(linear_to_srgb(image) * 255.0).astype(np.uint8)
-            matplotlib.image.imsave(tmp, rgb8, format="png")
+            Image.fromarray(rgb8, "RGB").save(tmp, format="PNG")
         else:
             raise JaxrayError(f"{path}: unknown image format {suffix!r}; expected .exr or .png")
     return path

@@ -35,9 +35,27 @@ def psnr(image, reference, data_range: float | None = None) -> float:
 
 
 def ssim(image, reference, data_range: float | None = None) -> float:
-    """Structural similarity (scikit-image) over colour channels, with an explicit data range."""
-    from skimage.metrics import structural_similarity
-
+    """Structural similarity (Wang et al. 2004) as scikit-image's ``structural_similarity``
+    computes it by default: 7x7 uniform windows, sample (co)variances, K1 = 0.01, K2 = 0.03, the
+    mean over the windows that lie inside the image, then over colour channels; ``data_range``
+    defaults to the reference's max - min. Numpy only: importing scikit-image/scipy costs about a
+    second, which the experiment runner paid in every process."""
     a, b = _pair(image, reference)
+    win = 7
+    if min(a.shape[:2]) < win:
+        raise ValueError(f"SSIM needs images of at least {win}x{win} pixels, got {a.shape[:2]}")
     rng = float(b.max() - b.min()) if data_range is None else float(data_range)
-    return float(structural_similarity(a, b, data_range=rng, channel_axis=-1))
+    c1, c2 = (0.01 * rng) ** 2, (0.03 * rng) ** 2
+    cov_norm = win * win / (win * win - 1.0)
+
+    def box(x):  # means over every win x win window inside the image: (H - 6, W - 6, C)
+        c = np.zeros((x.shape[0] + 1, x.shape[1] + 1, x.shape[2]))
+        np.cumsum(np.cumsum(x, axis=0), axis=1, out=c[1:, 1:])  # summed-area table
+        return (c[win:, win:] - c[:-win, win:] - c[win:, :-win] + c[:-win, :-win]) / (win * win)
+
+    ux, uy = box(a), box(b)
+    vx = cov_norm * (box(a * a) - ux * ux)
+    vy = cov_norm * (box(b * b) - uy * uy)
+    vxy = cov_norm * (box(a * b) - ux * uy)
+    s = ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
+    return float(s.reshape(-1, s.shape[-1]).mean(axis=0).mean())
