@@ -57,7 +57,8 @@ MITSUBA_PARAMS = ("variant",)
 MITSUBA_DEFAULT_VARIANT = "llvm_ad_rgb"
 TABLE_FIELDS = ("experiment", "key", "method", "label", "renderer", "integrator", "accel", "spp",
                 "seed", "max_depth", "rr_depth", "spp_per_pass", "status", "time_s", "compile_s",
-                "accel_build_s", "wall_s", "overhead_s", "samples_per_s", "efficiency", "mse",
+                "accel_build_s", "setup_s", "log_s", "checkpoint_s", "write_s", "wall_s",
+                "overhead_s", "overhead_frac", "samples_per_s", "efficiency", "mse",
                 "relmse", "psnr", "ssim", "flip", "nonfinite_samples", "devices")  # fmt: skip
 
 
@@ -435,6 +436,7 @@ class _Recorder:
         self.rows: list[dict] = []
         self.snapshots: dict[int, np.ndarray] = {}
         self.logged: set[int] | None = None
+        self.started = False
         self.snap: set[int] = set()
         self.seconds = 0.0
         self._ckpt_mtime = self._mtime()
@@ -449,15 +451,24 @@ class _Recorder:
         except FileNotFoundError:
             return None
 
+    def passes(self, n_pass: int) -> set[int]:
+        """The passes to score (``render(callback_at=)``): the render waits for the device only
+        there (and at its checkpoints)."""
+        logged = log_passes(n_pass, self.points)
+        self.logged = set(logged)
+        pick = np.unique(np.round(np.geomspace(1, len(logged), max(self.n_snap, 1)))) - 1
+        self.snap = {logged[int(j)] for j in pick} | {n_pass - 1}
+        return self.logged
+
     def __call__(self, i: int, image: np.ndarray, stats: dict) -> None:
         t0 = time.perf_counter()
         if self.logged is None:
-            n_pass = self.spp // (stats["spp"] // (i + 1))
-            logged = log_passes(n_pass, self.points)
-            self.logged = set(logged)
-            pick = np.unique(np.round(np.geomspace(1, len(logged), max(self.n_snap, 1)))) - 1
-            self.snap = {logged[int(j)] for j in pick} | {n_pass - 1}
-            self.rows = [r for r in self.rows if r["pass"] < i]  # i: the first pass rendered now
+            self.passes(self.spp // (stats["spp"] // (i + 1)))
+        if not self.started:
+            # i: the first pass called back now; what the state holds is older (it is saved
+            # with the checkpoint, which a resumed render continues after)
+            self.started = True
+            self.rows = [r for r in self.rows if r["pass"] < i]
             self.snapshots = {k: v for k, v in self.snapshots.items() if k < i}
         if i in self.logged:
             row = {"pass": i, "spp": stats["spp"], "time_s": stats["time_s"]}
@@ -486,7 +497,8 @@ def _render_jaxray(run: Run, scene, rec: _Recorder, progress: bool, checkpoint_e
     c = run.config
     rscene = scene.replace(accel=c["accel"], integrator=_settings(scene, c), spp=c["spp"])
     result = render(rscene, spp=c["spp"], seed=c["seed"], progress=progress, callback=rec,
-                    checkpoint=rec.checkpoint, checkpoint_every_s=checkpoint_every_s)  # fmt: skip
+                    callback_at=rec.passes, checkpoint=rec.checkpoint,
+                    checkpoint_every_s=checkpoint_every_s)  # fmt: skip
     return result.image, result.stats
 
 
@@ -644,6 +656,7 @@ def execute_run(run: Run, scene, reference: np.ndarray, cfg: ExperimentConfig, f
     _clean_partial(folder)
     write_json(folder / "config.json", {"key": run.key, "label": run.label, "sweep": run.sweep,
                                         "config": run.config})  # fmt: skip
+    write_s = time.perf_counter() - t_wall
     ckpt, state = folder / CHECKPOINT, folder / LOG_STATE
     if run.config["renderer"] != "jaxray":
         ckpt.unlink(missing_ok=True)
@@ -663,7 +676,10 @@ def execute_run(run: Run, scene, reference: np.ndarray, cfg: ExperimentConfig, f
                         checkpoint=ckpt, state=state)  # fmt: skip
         image, stats = RENDERERS[run.config["renderer"]](run, scene, rec, progress,
                                                          checkpoint_every_s)  # fmt: skip
+    t0 = time.perf_counter()
     final = image_metrics(image, reference, cfg.metrics)
+    log_s = rec.seconds + time.perf_counter() - t0
+    t0 = time.perf_counter()
     write_image(folder / "image.exr", image)
     write_image(folder / "image.png", image)
     cols = ["pass", "spp", "time_s", *[m for m in cfg.metrics if m in final]]
@@ -679,8 +695,7 @@ def execute_run(run: Run, scene, reference: np.ndarray, cfg: ExperimentConfig, f
             spp=np.asarray([next(r["spp"] for r in rec.rows if r["pass"] == i) for i in snap]),
             images=np.stack([rec.snapshots[i] for i in snap]).astype(np.float16),
         )
-    wall = time.perf_counter() - t_wall
-    busy = stats["time_s"] + stats["compile_s"] + stats.get("accel_build_s", 0.0)
+    write_s += time.perf_counter() - t0
     mse = final.get("mse")
     result = {
         "key": run.key,
@@ -690,16 +705,24 @@ def execute_run(run: Run, scene, reference: np.ndarray, cfg: ExperimentConfig, f
         "config": run.config,
         "metrics": final,
         "efficiency": None if not mse else 1.0 / (mse * stats["time_s"]),
-        "timings": {
-            "time_s": stats["time_s"],
-            "compile_s": stats["compile_s"],
-            "accel_build_s": stats.get("accel_build_s", 0.0),
-            "log_s": rec.seconds,
-            "wall_s": wall,
-            "overhead_s": max(wall - busy, 0.0),
-        },
+        "timings": {},
         "stats": stats,
         "versions": versions(),
+    }
+    wall = time.perf_counter() - t_wall  # all but the result.json write below
+    busy = stats["time_s"] + stats["compile_s"] + stats.get("accel_build_s", 0.0)
+    overhead = max(wall - busy, 0.0)
+    parts = {"setup_s": stats.get("setup_s", 0.0), "log_s": log_s,
+             "checkpoint_s": stats.get("checkpoint_s", 0.0), "write_s": write_s}  # fmt: skip
+    result["timings"] = {
+        "time_s": stats["time_s"],
+        "compile_s": stats["compile_s"],
+        "accel_build_s": stats.get("accel_build_s", 0.0),
+        **parts,
+        "other_s": max(overhead - sum(parts.values()), 0.0),
+        "wall_s": wall,
+        "overhead_s": overhead,
+        "overhead_frac": overhead / max(stats["time_s"], 1e-12),
     }
     write_json(folder / "result.json", result)
     ckpt.unlink(missing_ok=True)
@@ -712,7 +735,9 @@ def table_row(cfg: ExperimentConfig, result: dict) -> dict:
     row = {k: c.get(k) for k in ("method", "renderer", "integrator", "accel", "spp", "seed",
                                  "max_depth", "rr_depth", "spp_per_pass")}  # fmt: skip
     row.update(experiment=cfg.name, key=result["key"], label=result["label"], status="done")
-    row.update({k: t[k] for k in ("time_s", "compile_s", "accel_build_s", "wall_s", "overhead_s")})
+    row.update({k: t.get(k) for k in ("time_s", "compile_s", "accel_build_s", "setup_s", "log_s",
+                                      "checkpoint_s", "write_s", "wall_s", "overhead_s",
+                                      "overhead_frac")})  # fmt: skip
     row.update(samples_per_s=s.get("samples_per_s"), nonfinite_samples=s.get("nonfinite_samples"),
                devices=s.get("devices"), efficiency=result["efficiency"])  # fmt: skip
     row.update(result["metrics"])
@@ -729,6 +754,9 @@ class ExperimentResult:
     skipped_runs: list[str]
     failed: list[str]
     skipped_methods: list[dict]
+    #: Seconds of the invocation's phases: prepare (config, scene, plan), reference, runs,
+    #: tables, figures.
+    timings: dict = dataclasses.field(default_factory=dict)
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: bool = False,
@@ -739,6 +767,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
     Configuration problems raise :class:`ConfigError` before anything is written. A run that raises
     at render time is recorded in ``runs/<key>/error.txt`` and the others go on (it is retried on
     the next invocation). One process at a time holds ``out`` (``out/.lock``)."""
+    t0 = time.perf_counter()
     out = Path(out)
     scene = load_base_scene(cfg)
     _check_reference(cfg, scene)
@@ -767,7 +796,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | os.PathLike, *, progress: b
             log(f"{r.key}  {'done' if done else 'todo'}  {r.label}")
         return ExperimentResult(out, [], [], [], [], skipped_methods)
     with _exclusive(out):
-        return _run(cfg, out, scene, runs, skipped_methods, progress, log, checkpoint_every_s)
+        return _run(cfg, out, scene, runs, skipped_methods, progress, log, checkpoint_every_s,
+                    t0)  # fmt: skip
 
 
 @contextlib.contextmanager
@@ -787,8 +817,13 @@ def _exclusive(out: Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log, ckpt_s) -> ExperimentResult:
+def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log, ckpt_s,
+         t_start: float) -> ExperimentResult:  # fmt: skip
     from tqdm.auto import tqdm
+
+    timings = {}
+    t0 = time.perf_counter()
+    timings["prepare_s"] = t0 - t_start
 
     for p in out.iterdir():
         if _is_temp(p):
@@ -803,6 +838,8 @@ def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log, ckpt_s) ->
     write_json(out / "experiment.json", experiment)
     reference, ref_info = reference_image(cfg, scene, out, progress=progress, log=log)
     write_json(out / "experiment.json", {**experiment, "reference_image": ref_info})
+    t1 = time.perf_counter()
+    timings["reference_s"] = t1 - t0
     results: dict[str, dict] = {}
     rendered, skipped_runs, failed = [], [], []
     todo = []
@@ -833,10 +870,13 @@ def _run(cfg, out: Path, scene, runs, skipped_methods, progress, log, ckpt_s) ->
             log(f"run {r.label} failed: {type(e).__name__}: {e} (see {folder / 'error.txt'})")
             failed.append(r.key)
     bar.close()
+    t2 = time.perf_counter()
     rows = [table_row(cfg, results[r.key]) for r in runs if r.key in results]
     write_tables(cfg, out, runs, results, rows)
+    t3 = time.perf_counter()
     write_figures(cfg, out, runs, results, reference)
-    return ExperimentResult(out, rows, rendered, skipped_runs, failed, skipped_methods)
+    timings.update(runs_s=t2 - t1, tables_s=t3 - t2, figures_s=time.perf_counter() - t3)
+    return ExperimentResult(out, rows, rendered, skipped_runs, failed, skipped_methods, timings)
 
 
 def write_tables(cfg: ExperimentConfig, out: Path, runs: list[Run], results: dict, rows) -> None:
@@ -905,8 +945,10 @@ def summary(res: ExperimentResult) -> str:
     for r in res.rows:
         mse = r.get("mse")
         eff = r.get("efficiency")
+        frac = r.get("overhead_frac")
         lines.append(
             f"{r['label']:<40} {r['spp']:>6} spp  {r['time_s']:8.3f} s  "
-            + (f"MSE {mse:.3e}  eff {eff:.3g}" if mse is not None and eff is not None else "")
+            + (f"MSE {mse:.3e}  eff {eff:.3g}  " if mse is not None and eff is not None else "")
+            + (f"overhead {100 * frac:.1f}%" if frac is not None else "")
         )
     return "\n".join(lines)

@@ -7,7 +7,7 @@ import hashlib
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -159,6 +159,22 @@ def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int
     return jax.jit(one_pass)
 
 
+def _build_step(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int | None):
+    """``_build_pass`` with the pass key and the running sums inside the program:
+    ``(arrays, seed, index, pixel_sum, nonfinite[, state]) -> (pixel_sum + the pass's pixel sums,
+    nonfinite + its non-finite count[, state])`` with key ``fold_in(key(seed), index)``. A pass
+    then costs the host one dispatch and no eager operation (each of which compiles on first use
+    and, read back, waits for the device), and passes can be enqueued back to back."""
+    one_pass = _build_pass(integrator, arrays, spp_pass, num_devices)
+
+    def step(arrays, seed, index, total, nonfinite, *state):
+        key = jax.random.fold_in(jax.random.key(seed), index)
+        pixel_sum, bad, *state = one_pass(arrays, key, *state)
+        return (total + pixel_sum, nonfinite + jnp.asarray(bad, jnp.int32), *state)
+
+    return jax.jit(step)
+
+
 #: Compiled pass programs, keyed by everything that shapes them (integrator settings, array
 #: shapes/dtypes and static fields, samples per pass, devices), so sweeps and repeated renders of
 #: the same scene structure compile once per process. Least recently used first; bounded.
@@ -171,25 +187,38 @@ def clear_compile_cache() -> None:
     _PASS_CACHE.clear()
 
 
-def _compiled_pass(integ, arrays, spp_pass, num_devices, key, carry):
-    """(compiled pass, whether it came from the cache)."""
+def _compiled(build, integ, arrays, spp_pass, num_devices, args, carry):
+    """(``build(...)`` compiled for ``args``, whether it came from the cache)."""
     leaves, treedef = jax.tree_util.tree_flatten((arrays, carry))
     try:
-        cache_key = (integ, treedef, tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves),
-                     spp_pass, num_devices, len(devices()))
+        cache_key = (build.__name__, integ, treedef,
+                     tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves), spp_pass,
+                     num_devices, len(devices()))  # fmt: skip
         hash(cache_key)
     except TypeError:  # an integrator with array fields: not hashable, compile every time
         cache_key = None
     if cache_key is not None and cache_key in _PASS_CACHE:
         _PASS_CACHE[cache_key] = _PASS_CACHE.pop(cache_key)  # most recently used last
         return _PASS_CACHE[cache_key], True
-    step = _build_pass(integ, arrays, spp_pass, num_devices)
-    compiled = step.lower(arrays, key, *carry).compile()
+    step = build(integ, arrays, spp_pass, num_devices)
+    compiled = step.lower(arrays, *args, *carry).compile()
     if cache_key is not None:
         _PASS_CACHE[cache_key] = compiled
         while len(_PASS_CACHE) > _PASS_CACHE_SIZE:
             _PASS_CACHE.pop(next(iter(_PASS_CACHE)))
     return compiled, False
+
+
+def _compiled_pass(integ, arrays, spp_pass, num_devices, key, carry):
+    """(compiled ``_build_pass``, whether it came from the cache)."""
+    return _compiled(_build_pass, integ, arrays, spp_pass, num_devices, (key,), carry)
+
+
+def _compiled_step(integ, arrays, spp_pass, num_devices, carry):
+    """(compiled ``_build_step``, whether it came from the cache)."""
+    h, w = arrays.camera.height, arrays.camera.width
+    args = (np.int32(0), np.int32(0), np.zeros((h, w, 3), np.float32), np.int32(0))
+    return _compiled(_build_step, integ, arrays, spp_pass, num_devices, args, carry)
 
 
 def render(
@@ -203,6 +232,7 @@ def render(
     num_devices: int | None = None,
     arrays: SceneArrays | None = None,
     callback: Callable[[int, np.ndarray, dict], None] | None = None,
+    callback_at: Callable[[int], Collection[int]] | None = None,
     checkpoint: str | os.PathLike | None = None,
     checkpoint_every_s: float = 10.0,
 ) -> RenderResult:
@@ -210,7 +240,10 @@ def render(
 
     Samples are taken in passes of ``spp_per_pass`` (default from the scene's integrator settings),
     each pass one compiled program; ``callback(pass_index, running_mean_image, stats)`` is called
-    after every pass (used for progressive error curves).
+    after the passes ``callback_at(number_of_passes)`` names (default: every pass) and after every
+    checkpoint save (used for progressive error curves). Passes with no host work after them are
+    enqueued without waiting: the device never idles between them; ``stats["time_s"]`` (the
+    render time so far) leaves out the host work done at the passes where the render waits.
 
     ``checkpoint``: a file where the running sum is saved (atomically, at most every
     ``checkpoint_every_s`` seconds and after the last pass). If it exists and belongs to the same
@@ -223,9 +256,13 @@ def render(
     ``resolve(mean, state, spp) -> image`` turns the running mean of the pixel sums into the
     image (default: the mean), ``state_stats(arrays, state) -> dict`` adds to the stats.
     """
+    t_setup = time.perf_counter()
     spp = scene.spp if spp is None else spp
     if not isinstance(spp, (int, np.integer)) or isinstance(spp, bool) or spp <= 0:
         raise SceneError(f"{scene.source}: spp is {spp!r}; expected a positive integer")
+    if not isinstance(seed, (int, np.integer)) or not -(2**31) <= seed < 2**31:
+        raise SceneError(f"{scene.source}: seed is {seed!r}; expected an integer in "
+                         "[-2**31, 2**31)")  # fmt: skip
     integ = make_integrator(scene, integrator)
     if arrays is None:
         arrays, host_stats = scene_arrays(scene)
@@ -235,17 +272,15 @@ def render(
     n_pass = int(spp) // spp_pass
     h, w = scene.camera.height, scene.camera.width
 
-    base_key = jax.random.key(seed)
     state = integ.init_state(arrays) if hasattr(integ, "init_state") else None
-    carry = () if state is None else (state,)
     t0 = time.perf_counter()
-    compiled, cached = _compiled_pass(integ, arrays, spp_pass, num_devices, base_key, carry)
+    compiled, cached = _compiled_step(integ, arrays, spp_pass, num_devices,
+                                      () if state is None else (state,))  # fmt: skip
     compile_s = time.perf_counter() - t0
 
     if progress is None:
         progress = sys.stderr.isatty()
-    total = jnp.zeros((h, w, 3), jnp.float32)
-    nonfinite = 0
+    total = np.zeros((h, w, 3), np.float32)
     t_render = 0.0
     first = 0
     if checkpoint is not None:
@@ -253,31 +288,49 @@ def render(
         fingerprint = scene_fingerprint(scene, seed, spp, spp_pass, integ)
         loaded = _load_checkpoint(checkpoint, fingerprint, (h, w, 3), state)
         if loaded[1] is not None:
-            first, saved, t_render, state = loaded
-            total = jnp.asarray(saved)
+            first, total, t_render, state = loaded
     stats = dict(host_stats, resumed_from_pass=first)
+    call_at = set(range(n_pass)) if callback_at is None else set(callback_at(n_pass))
     bar = tqdm(total=n_pass, initial=first, desc="render", unit="pass", disable=not progress,
                leave=False)
-    last_save = time.perf_counter()
+    seed32, nonfinite = np.int32(seed), np.int32(0)
+    waits = 0
+    checkpoint_s = callback_s = 0.0
+    setup_s = time.perf_counter() - t_setup - compile_s - host_stats["accel_build_s"]
+    last_save = t_seg = time.perf_counter()
+    in_flight = None  # the running sum of a dispatched pass nobody has waited for yet
     for i in range(first, n_pass):
-        t1 = time.perf_counter()
-        out = compiled(arrays, jax.random.fold_in(base_key, i), *([] if state is None else [state]))
-        pixel_sum, bad = out[:2]
+        out = compiled(arrays, seed32, np.int32(i), total, nonfinite,
+                       *([] if state is None else [state]))  # fmt: skip
+        total, nonfinite = out[0], out[1]
         if state is not None:
             state = out[2]
-        total = total + pixel_sum
-        total.block_until_ready()
-        t_render += time.perf_counter() - t1
-        nonfinite += int(bad)
-        bar.update(1)
-        if checkpoint is not None and (
+        if in_flight is not None:  # pass i is queued behind pass i - 1: wait for i - 1 only
+            in_flight.block_until_ready()
+            bar.update(1)
+        save = checkpoint is not None and (
             i == n_pass - 1 or time.perf_counter() - last_save >= checkpoint_every_s
-        ):
+        )
+        call = callback is not None and (i in call_at or save)
+        if not (save or call or i == n_pass - 1):
+            in_flight = total
+            continue
+        jax.block_until_ready((total, nonfinite, state))
+        t_render += time.perf_counter() - t_seg
+        in_flight = None
+        waits += 1
+        bar.update(1)
+        if save:
+            t1 = time.perf_counter()
             _save_checkpoint(checkpoint, fingerprint, i + 1, total, t_render, state)
             last_save = time.perf_counter()
-        if callback is not None:
+            checkpoint_s += last_save - t1
+        if call:
+            t1 = time.perf_counter()
             done = (i + 1) * spp_pass
             callback(i, _resolve(integ, total, state, done), {"time_s": t_render, "spp": done})
+            callback_s += time.perf_counter() - t1
+        t_seg = time.perf_counter()
     bar.close()
     image = _resolve(integ, total, state, n_pass * spp_pass)
     samples = h * w * n_pass * spp_pass
@@ -285,11 +338,15 @@ def render(
         time_s=t_render,
         compile_s=compile_s,
         compile_cached=cached,
+        setup_s=setup_s,
+        checkpoint_s=checkpoint_s,
+        callback_s=callback_s,
+        waits=waits,
         spp=n_pass * spp_pass,
         spp_per_pass=spp_pass,
         passes=n_pass,
         samples_per_s=samples / max(t_render, 1e-12),
-        nonfinite_samples=nonfinite,
+        nonfinite_samples=int(nonfinite),
         devices=len(devices()[: num_devices or None]),
         integrator=type(integ).__name__,
         max_depth=getattr(integ, "max_depth", None),
@@ -301,7 +358,7 @@ def render(
 
 
 def _resolve(integ, total, state, spp: int) -> np.ndarray:
-    mean = total / spp
+    mean = np.asarray(total) / np.float32(spp)  # on the host: no eager device operation
     if hasattr(integ, "resolve"):
         mean = integ.resolve(mean, state, spp)
     return np.asarray(mean, dtype=np.float32)

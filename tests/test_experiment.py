@@ -171,6 +171,23 @@ def test_mitsuba_method_is_skipped_when_not_importable(tmp_path, monkeypatch):
     assert skipped == [{"method": "mi", "reason": "mitsuba is not importable"}]
 
 
+@pytest.mark.parametrize("shape", [(7, 9, 3), (16, 16, 3), (61, 40, 3)])
+def test_ssim_equals_scikit_image(shape):
+    from skimage.metrics import structural_similarity
+
+    rng = np.random.default_rng(shape[0])
+    ref = rng.gamma(0.5, 4.0, shape)
+    img = np.abs(ref + rng.normal(0.0, 0.5, shape))
+    for rng_ in (None, 3.0):
+        want = structural_similarity(img, ref, channel_axis=-1,
+                                     data_range=float(ref.max() - ref.min()) if rng_ is None
+                                     else rng_)  # fmt: skip
+        assert metrics.ssim(img, ref, data_range=rng_) == pytest.approx(want, abs=1e-12)
+    assert metrics.ssim(ref, ref) == pytest.approx(1.0, abs=1e-12)
+    with pytest.raises(ValueError, match="7x7"):
+        metrics.ssim(ref[:6], ref[:6])
+
+
 def test_log_passes_are_log_spaced_and_end_at_the_last_pass():
     assert log_passes(1, 8) == [0]
     k = log_passes(1000, 10)
@@ -286,6 +303,13 @@ def test_run_table_and_outputs(killed_and_resumed):
         assert [p["spp"] for p in prog] == sorted({p["spp"] for p in prog})
         assert all(np.diff([p["time_s"] for p in prog]) > 0)
         assert row["time_s"] > 0 and row["overhead_s"] >= 0
+        # The overhead (wall - render - compile - structure build) and its parts.
+        t = json.loads((run / "result.json").read_text())["timings"]
+        parts = [t[k] for k in ("setup_s", "log_s", "checkpoint_s", "write_s", "other_s")]
+        assert min(parts) >= 0 and sum(parts) == pytest.approx(t["overhead_s"], abs=1e-3)
+        assert t["wall_s"] == pytest.approx(t["time_s"] + t["compile_s"] + t["accel_build_s"]
+                                            + t["overhead_s"], abs=1e-3)  # fmt: skip
+        assert row["overhead_frac"] == pytest.approx(row["overhead_s"] / row["time_s"])
     # More samples -> lower error (8 vs 4 spp, same method and structure, nested sample sets).
     by = {(r["method"], r.get("accel"), r["spp"]): r for r in rows}
     for (method, accel, spp), r in by.items():
@@ -296,6 +320,7 @@ def test_run_table_and_outputs(killed_and_resumed):
         a, b = (read_image(out / "runs" / by[("path", k, spp)]["key"] / "image.exr")
                 for k in ("bvh", "brute"))  # fmt: skip
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    assert {"setup_s", "log_s", "write_s", "overhead_s", "overhead_frac"} <= set(csv_rows[0])
     with open(out / "progress.csv", newline="") as f:
         assert {r["key"] for r in csv.DictReader(f)} == {r["key"] for r in rows}
     for fig in ("error_vs_time.png", "equal_time.png"):
