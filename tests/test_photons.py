@@ -20,11 +20,20 @@ from jaxray.scene.loading import load_scene
 from .helpers import sphere_cavity
 
 trace = jax.jit(
-    trace_photons, static_argnames=("num_photons", "max_depth", "capacity", "rr_depth", "store")
+    trace_photons,
+    static_argnames=(
+        "num_photons",
+        "max_depth",
+        "capacity",
+        "rr_depth",
+        "store",
+        "min_bounces",
+        "guide",
+    ),
 )
 
 
-emit = jax.jit(emit_photons, static_argnames="num_photons")
+emit = jax.jit(emit_photons, static_argnames=("num_photons", "guide"))
 by_radius = jax.jit(radiance_radius, static_argnames=("kernel", "reach"))
 knn = jax.jit(radiance_knn, static_argnames=("k", "kernel", "reach"))
 
@@ -225,7 +234,8 @@ def test_normal_test_stops_leaks_across_corners():
     np.testing.assert_allclose(np.asarray(arr.tri_n)[2:], [[-1, 0, 0]] * 2, atol=1e-6)
     ph = trace(arr, key=jax.random.key(0), num_photons=1 << 15, max_depth=1)
     grid = build_grid(ph.position, ph.valid, 0.1, table_size=1 << 16)
-    q = jnp.array([[0.0, 0.0, 0.02], [0.0, 0.3, 0.05]])
+    # Queries in the arrays' frame (scene_arrays rebases positions on SceneArrays.origin).
+    q = jnp.asarray(np.array([[0.0, 0.0, 0.02], [0.0, 0.3, 0.05]]) - np.asarray(arr.origin))
     n = jnp.array([[-1.0, 0.0, 0.0]] * 2)
     mat = jnp.zeros((2,), jnp.int32)
     on_wall = np.asarray(ph.normal)[:, 0] < -0.5
@@ -238,3 +248,68 @@ def test_normal_test_stops_leaks_across_corners():
     np.testing.assert_allclose(np.asarray(tested), np.asarray(own), rtol=1e-6)
     assert (np.asarray(own) > 0).all()
     assert (np.asarray(leaked) > 1.2 * np.asarray(own)).all()
+
+
+def _mirror_over_floor(light_half=None):
+    # A mirror (half-size 0.25) 2 above the light reflects straight down onto a large diffuse
+    # floor 1 below it: the caustic (L S D) flux on the floor is the light's flux into the mirror.
+    mirror = _quad("mirror", 2.0, 0.25, "mirror", up=False)
+    floor = _quad("floor", -1.0, 50.0, "floor")
+    mirror_m = Material(type="mirror", reflectance=(1.0, 1.0, 1.0))
+    mats = {"mirror": mirror_m, "floor": Material(), "lamp": Material()}
+    if light_half is None:
+        return _scene([mirror, floor], mats, [PointLight((0, 0, 0), (1.0, 1.0, 1.0))])
+    lamp = _quad("lamp", 0.0, light_half, "lamp", emission=(1.0, 1.0, 1.0))
+    return _scene([mirror, floor, lamp], mats)
+
+
+def _caustic_flux(arr, n, guide, key):
+    ph = trace(arr, key=jax.random.key(key), num_photons=n, max_depth=2, guide=guide)
+    sel = np.asarray(ph.valid & ph.caustic & (ph.bounces == 1))
+    return np.asarray(ph.power, np.float64)[sel, 0], sel.sum()
+
+
+@pytest.mark.parametrize("light", ["point", "area"])
+def test_guided_emission_is_unbiased_and_aims_at_specular_surfaces(light):
+    # Flux into the mirror: point light I * solid angle; a tiny one-sided area light (L = 1,
+    # side 0.02) L A * integral of cos(theta) over the mirror's solid angle, by quadrature.
+    a, h = 0.25, 2.0
+    if light == "point":
+        arr, _ = scene_arrays(_mirror_over_floor())
+        want = 4.0 * np.arcsin(a * a / (a * a + h * h))
+    else:
+        arr, _ = scene_arrays(_mirror_over_floor(light_half=0.01))
+        x = (np.arange(2000) + 0.5) / 2000 * 2 * a - a
+        xx, yy = np.meshgrid(x, x)
+        want = 0.02**2 * np.mean(h * h / (xx**2 + yy**2 + h * h) ** 2) * (2 * a) ** 2
+    n = 1 << 14
+    plain, plain_count = _caustic_flux(arr, n, 0.0, key=5)
+    guided, guided_count = _caustic_flux(arr, n, 0.5, key=5)
+    # Unguided, few photons reach the mirror (0.5% for the point light, 2% for the area light);
+    # guided, about half of the guided ones (the cone circumscribes the square mirror).
+    assert guided_count > 10 * max(plain_count, 1), (guided_count, plain_count)
+    np.testing.assert_allclose(guided.sum(), want, rtol=0.03)
+    sigma = plain.std() * np.sqrt(n) * np.sqrt(plain_count / n) + 1e-12
+    assert abs(plain.sum() - want) < 4 * max(sigma, want / np.sqrt(max(plain_count, 1)))
+    # All the lights' power still leaves them (exact for the point light up to noise from the
+    # mixture weights; guided photons carry less power each).
+    _, d, power = emit(arr, key=jax.random.key(9), num_photons=n, guide=0.5)
+    p = np.asarray(power, np.float64)[:, 0]
+    total = 4 * np.pi if light == "point" else np.pi * 0.02**2
+    assert abs(p.sum() - total) < 4 * p.std() * np.sqrt(n)
+    assert np.isfinite(p).all() and (p >= 0).all()
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(d), axis=1), 1.0, atol=1e-5)
+
+
+def test_min_bounces_drops_direct_photons_before_compaction():
+    arr, _ = scene_arrays(sphere_cavity(albedo=0.5, emission=None, point_intensity=1.0))
+    kw = {"num_photons": 2048, "max_depth": 4}
+    every = trace(arr, key=jax.random.key(2), **kw)
+    indirect = trace(arr, key=jax.random.key(2), min_bounces=1, capacity=4096, **kw)
+    v = np.asarray(every.valid) & (np.asarray(every.bounces) >= 1)
+    assert not bool(indirect.overflow)
+    assert int(np.asarray(indirect.valid).sum()) == int(v.sum())
+    assert (np.asarray(indirect.bounces)[np.asarray(indirect.valid)] >= 1).all()
+    np.testing.assert_array_equal(
+        np.asarray(indirect.position)[np.asarray(indirect.valid)], np.asarray(every.position)[v]
+    )

@@ -28,6 +28,7 @@ from ..geometry.frame import coordinate_system, offset_origin, to_local, to_worl
 from ..geometry.sampling import square_to_cosine_hemisphere, square_to_triangle
 from ..integrators.path import _bsdf, _dispatch
 from ..scene.arrays import SceneArrays
+from .maps import DELTA_BSDFS
 from .record import Photons
 
 #: Which photons ``trace_photons`` stores: every non-delta hit, or only caustic (L S+ D) ones.
@@ -57,7 +58,58 @@ def importance_mode(scene: SceneArrays) -> SceneArrays:
     return eqx.tree_at(lambda s: s.bsdf_tables, scene, tables)
 
 
-def _emit_one(scene: SceneArrays, u, num_photons):
+def specular_bounds(scene: SceneArrays) -> tuple[Float[Array, " 3"], Float[Array, ""]]:
+    """Centre and radius of a sphere around every triangle with a delta (specular) material, the
+    target of guided emission; radius 0 when the scene has none."""
+    delta_kind = jnp.asarray([isinstance(t, DELTA_BSDFS) for t in scene.bsdf_tables])
+    is_delta = delta_kind[scene.mat_kind[scene.tri_material]]
+    p = scene.tri_p.reshape(-1, 3)
+    mask = jnp.repeat(is_delta, 3)[:, None]
+    big = jnp.asarray(jnp.finfo(p.dtype).max, p.dtype)
+    lo = jnp.min(jnp.where(mask, p, big), axis=0)
+    hi = jnp.max(jnp.where(mask, p, -big), axis=0)
+    any_delta = jnp.any(is_delta)
+    centre = jnp.where(any_delta, 0.5 * (lo + hi), 0.0)
+    radius = jnp.where(any_delta, 0.5 * jnp.linalg.norm(jnp.where(any_delta, hi - lo, 0.0)), 0.0)
+    return centre, radius
+
+
+def _cone(y, centre, radius):
+    """Axis, cos(theta_max) and 1 - cos(theta_max) of the cone from ``y`` around the sphere
+    (``ok`` false when ``y`` is inside it or the sphere is empty)."""
+    w = centre - y
+    dist2 = jnp.sum(w * w)
+    ok = (radius > 0) & (dist2 > radius * radius)
+    safe = jnp.where(ok, dist2, 1.0)
+    w = jnp.where(ok, w, jnp.array([0.0, 0.0, 1.0], y.dtype)) / jnp.sqrt(jnp.where(ok, dist2, 1.0))
+    sin2 = jnp.where(ok, radius * radius / safe, 0.5)
+    cos_max = jnp.sqrt(1.0 - sin2)
+    return w, cos_max, sin2 / (1.0 + cos_max), ok
+
+
+def _sample_cone(w, cos_max, one_minus, u):
+    cos_t = 1.0 - u[0] * one_minus
+    sin_t = jnp.sqrt(jnp.maximum(1.0 - cos_t * cos_t, 0.0))
+    phi = 2.0 * jnp.pi * u[1]
+    s, t = coordinate_system(w)
+    return to_world(jnp.stack([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t]), s, t, w)
+
+
+def _guided(d_default, y, u, guide, target, base_pdf):
+    """One-sample mixture: with probability ``guide`` a direction uniform in the cone from ``y``
+    around the ``target`` sphere, else ``d_default`` (drawn from ``base_pdf``). Returns the
+    direction and its mixture pdf (the estimator divides by it, so the photons stay unbiased)."""
+    centre, radius = target
+    w, cos_max, one_minus, ok = _cone(y, centre, radius)
+    q = jnp.where(ok, guide, 0.0)
+    use_cone = u[2] < q
+    d = jnp.where(use_cone, _sample_cone(w, cos_max, one_minus, u[:2]), d_default)
+    in_cone = ok & (jnp.dot(d, w) >= cos_max)
+    pdf_cone = jnp.where(in_cone, 1.0 / (2.0 * jnp.pi * jnp.where(ok, one_minus, 1.0)), 0.0)
+    return d, q * pdf_cone + (1.0 - q) * base_pdf(d)
+
+
+def _emit_one(scene: SceneArrays, u, num_photons, guide=0.0, target=None):
     n_area = scene.num_area_lights
     idx = jnp.minimum(
         jnp.searchsorted(scene.light_cdf, u[0], side="right"), scene.light_cdf.shape[0] - 1
@@ -74,8 +126,18 @@ def _emit_one(scene: SceneArrays, u, num_photons):
         n = scene.tri_n[tri]
         s, t = coordinate_system(n)
         d = to_world(square_to_cosine_hemisphere(u[3:5]), s, t, n)
-        # Le cos / (pdf_A pdf_w) = Le cos / ((1/A) (cos/pi)) = pi A Le.
-        power = jnp.pi * scene.tri_area[tri] * scene.tri_emission[tri] * scale
+        le = scene.tri_emission[tri] * scale
+        if guide > 0:
+            d, pdf = _guided(
+                d, y, u[3:6], guide, target, lambda d: jnp.maximum(jnp.dot(d, n), 0.0) / jnp.pi
+            )
+            # Le cos / (pdf_A pdf_w) = A Le cos / pdf_w (zero behind the one-sided emitter).
+            cos = jnp.maximum(jnp.dot(d, n), 0.0)
+            ok = (pdf > 0) & (cos > 0)
+            power = jnp.where(ok, scene.tri_area[tri] * cos / jnp.where(ok, pdf, 1.0), 0.0) * le
+        else:
+            # Le cos / (pdf_A pdf_w) = Le cos / ((1/A) (cos/pi)) = pi A Le.
+            power = jnp.pi * scene.tri_area[tri] * le
         outs.append((offset_origin(y, n, d), d, power))
     if scene.num_point_lights > 0:
         j = jnp.clip(idx - n_area, 0, scene.num_point_lights - 1)
@@ -83,7 +145,13 @@ def _emit_one(scene: SceneArrays, u, num_photons):
         r = jnp.sqrt(jnp.maximum(1.0 - z * z, 0.0))
         phi = 2.0 * jnp.pi * u[4]
         d = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z])
-        power = 4.0 * jnp.pi * scene.point_intensity[j] * scale
+        inten = scene.point_intensity[j] * scale
+        if guide > 0:
+            y = scene.point_position[j]
+            d, pdf = _guided(d, y, u[3:6], guide, target, lambda d: 1.0 / (4.0 * jnp.pi))
+            power = inten / pdf  # pdf >= (1 - guide) / (4 pi) > 0
+        else:
+            power = 4.0 * jnp.pi * inten
         outs.append((scene.point_position[j], d, power))
     if len(outs) == 1:
         o, d, power = outs[0]
@@ -95,12 +163,22 @@ def _emit_one(scene: SceneArrays, u, num_photons):
 
 
 def emit_photons(
-    scene: SceneArrays, *, key: PRNGKeyArray, num_photons: int
+    scene: SceneArrays, *, key: PRNGKeyArray, num_photons: int, guide: float = 0.0
 ) -> tuple[Float[Array, "N 3"], Float[Array, "N 3"], Float[Array, "N 3"]]:
     """Origins, unit directions and flux (W, divided by ``num_photons``) of photon paths leaving
-    the lights. The expected sum of the fluxes is the lights' total power."""
-    u = _uniforms(key, jnp.arange(num_photons, dtype=jnp.int32), 0, 5)
-    return jax.vmap(lambda u: _emit_one(scene, u, num_photons))(u)
+    the lights. The expected sum of the fluxes is the lights' total power.
+
+    ``guide`` (static, 0 <= guide < 1): the fraction of photons aimed into the cone from their
+    emission point around the specular surfaces' bounding sphere (:func:`specular_bounds`; Jensen's
+    projection maps, as a one-sample mixture with the light's own distribution, so every
+    direction keeps a non-zero pdf and the fluxes stay unbiased). 0: the light's distribution.
+    """
+    if not 0.0 <= guide < 1.0:
+        raise ValueError(f"emit_photons: guide is {guide!r}; expected 0 <= guide < 1")
+    dims = 6 if guide > 0 else 5
+    u = _uniforms(key, jnp.arange(num_photons, dtype=jnp.int32), 0, dims)
+    target = specular_bounds(scene) if guide > 0 else None
+    return jax.vmap(lambda u: _emit_one(scene, u, num_photons, guide, target))(u)
 
 
 def trace_photons(
@@ -112,6 +190,8 @@ def trace_photons(
     capacity: int | None = None,
     rr_depth: int = 1,
     store: str = "all",
+    min_bounces: int = 0,
+    guide: float = 0.0,
 ) -> Photons:
     """Trace ``num_photons`` photon paths of at most ``max_depth`` surface hits each.
 
@@ -119,7 +199,10 @@ def trace_photons(
     select direct, caustic or indirect photons with ``bounces`` and ``caustic``);
     ``store="caustic"`` keeps only L S+ D photons and ends a path at its first non-delta surface
     (the caustic map). ``capacity`` (default ``num_photons * max_depth``, which cannot overflow)
-    bounds the stored photons; ``overflow`` reports that more arrived. Same key, same photons.
+    bounds the stored photons; ``overflow`` reports that more arrived. ``min_bounces`` (static)
+    stores only photons with at least that many scatterings (SPPM's 1: direct light is the shadow
+    rays' job), so a capacity sized for the indirect photons suffices. ``guide``: see
+    :func:`emit_photons`. Same key, same photons.
     """
     if store not in STORE_KINDS:
         raise ValueError(f"trace_photons: store is {store!r}; expected one of {STORE_KINDS}")
@@ -127,13 +210,15 @@ def trace_photons(
         raise ValueError(
             f"trace_photons: num_photons={num_photons}, max_depth={max_depth}; expected >= 1"
         )
+    if min_bounces < 0:
+        raise ValueError(f"trace_photons: min_bounces is {min_bounces}; expected >= 0")
     capacity = num_photons * max_depth if capacity is None else capacity
     if capacity < 1:
         raise ValueError(f"trace_photons: capacity is {capacity}; expected >= 1")
     scene = importance_mode(scene)
     n = num_photons
     index = jnp.arange(n, dtype=jnp.int32)
-    o, d, beta = emit_photons(scene, key=key, num_photons=n)
+    o, d, beta = emit_photons(scene, key=key, num_photons=n, guide=guide)
     caustic_only = store == "caustic"
 
     def bounce(state, k):
@@ -156,7 +241,7 @@ def trace_photons(
 
         bs, wi = jax.vmap(scatter)(ng, -d, mat, u)
         caustic = specular & (k > 0)
-        stored = hit & ~bs.delta & (caustic if caustic_only else True)
+        stored = hit & ~bs.delta & (caustic if caustic_only else True) & (k >= min_bounces)
         record = (p, -d, beta, ng, stored, jnp.full((n,), k, jnp.int32), caustic, mat)
 
         new_beta = beta * bs.weight
