@@ -9,6 +9,13 @@ agreement with Mitsuba and with the brute-force oracle; also the build of the bu
 twice (trimesh ``subdivide``, ~1.1M triangles). jaxray uses all host devices via ``map_batch``;
 Mitsuba uses its own thread pool (all cores). Throughput excludes compile time, which is reported
 separately.
+
+``--cpu-time`` compares CPU time instead of wall time (``time.process_time``, summed over all
+threads), with Mitsuba on one thread: a ratio that survives a loaded machine. Run it pinned to
+one core with one jaxray device:
+
+    XLA_FLAGS=--xla_cpu_multi_thread_eigen=false JAXRAY_HOST_DEVICES=1 taskset -c 1 \
+        python experiments/bench_traversal.py --cpu-time --skip-subdivided --out results/traversal_cpu.json
 """
 
 import argparse
@@ -71,16 +78,35 @@ def make_rays(V, seed=0, width=512, n_incoherent=262144):
     return {"coherent": coherent, "incoherent": incoherent, "shadow": shadow}
 
 
-def time_jax(fn, *args, reps=3):
-    t0 = time.perf_counter()
+def time_jax(fn, *args, reps=3, clock=time.perf_counter):
+    t0 = clock()
     out = jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
+    first = clock() - t0
     best = np.inf
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best, max(first - best, 0.0), out
+
+
+def mitsuba_cpu_time(scene, o, d, tmax=None, reps=3):
+    """Best-of-``reps`` CPU seconds (``time.process_time``) of Mitsuba's ``ray_intersect`` (or
+    ``ray_test`` with ``tmax``) on the rays, after a warm-up run that compiles the kernel."""
+    _mi, dr = peer.load()
+    ray = peer._rays(o, d, tmax)
+    best = np.inf
+    for i in range(reps + 1):
+        t0 = time.process_time()
+        if tmax is None:
+            si = scene.ray_intersect(ray)
+            dr.eval(si.t, si.prim_index)
+        else:
+            dr.eval(scene.ray_test(ray))
+        dr.sync_thread()
+        if i:
+            best = min(best, time.process_time() - t0)
+    return best
 
 
 def agreement(t_a, p_a, t_b, p_b):
@@ -107,7 +133,16 @@ def main(argv=None):
         "--oracle-rays", type=int, default=4096, help="rays per set checked by brute force"
     )
     ap.add_argument("--skip-subdivided", action="store_true")
+    ap.add_argument(
+        "--cpu-time",
+        action="store_true",
+        help="ratios of CPU time (process_time), Mitsuba on one thread (see the module docstring)",
+    )
+    ap.add_argument(
+        "--rays", type=int, default=262144, help="incoherent rays (camera: the nearest square)"
+    )
     args = ap.parse_args(argv)
+    clock = time.process_time if args.cpu_time else time.perf_counter
 
     path = pathlib.Path(args.data) / "stanford" / "bunny_bun_zipper.ply"
     m = trimesh.load(path, process=False)
@@ -122,7 +157,11 @@ def main(argv=None):
             "platform": platform.platform(),
             "load_avg_at_start": list(os.getloadavg()),
         },
-        "settings": {"lanes": args.lanes, "leaf_size": args.leaf_size},
+        "settings": {
+            "lanes": args.lanes,
+            "leaf_size": args.leaf_size,
+            "clock": "process_time (CPU)" if args.cpu_time else "perf_counter (wall)",
+        },
     }
 
     # ---------------------------------------------------------------- build
@@ -144,15 +183,20 @@ def main(argv=None):
     }
 
     # ---------------------------------------------------------------- traversal
-    rays = make_rays(V)
+    if args.cpu_time:
+        peer.load()[1].set_thread_count(1)
+        res["machine"]["mitsuba_threads_traversal"] = peer.thread_count()
+    rays = make_rays(V, width=int(np.sqrt(args.rays)), n_incoherent=args.rays)
     f_int = jax.jit(intersect_sharded)
     f_occ = jax.jit(occluded_sharded)
     k = args.oracle_rays
     for name in ("coherent", "incoherent"):
         o, d = rays[name]
         oj, dj = jnp.asarray(o), jnp.asarray(d)
-        jt, jc, h = time_jax(f_int, bvh, oj, dj)
+        jt, jc, h = time_jax(f_int, bvh, oj, dj, clock=clock)
         mt, m_t, m_p = peer.time_intersect(scene, o, d)
+        if args.cpu_time:
+            mt = mitsuba_cpu_time(scene, o, d)
         ht, hp = np.asarray(h.t), np.asarray(h.prim)
         sub = np.random.default_rng(1).choice(len(o), size=min(k, len(o)), replace=False)
         b = intersect_brute(V, F, o[sub], d[sub])
@@ -170,8 +214,10 @@ def main(argv=None):
         }
     o, d, tm = rays["shadow"]
     tm_j = jnp.asarray(tm * (1 - 1e-4))
-    jt, jc, occ = time_jax(f_occ, bvh, jnp.asarray(o), jnp.asarray(d), tm_j)
+    jt, jc, occ = time_jax(f_occ, bvh, jnp.asarray(o), jnp.asarray(d), tm_j, clock=clock)
     mt, m_occ = peer.time_occluded(scene, o, d, tm * (1 - 1e-4))
+    if args.cpu_time:
+        mt = mitsuba_cpu_time(scene, o, d, tm * (1 - 1e-4))
     occ = np.asarray(occ)
     sub = np.random.default_rng(2).choice(len(o), size=min(k, len(o)), replace=False)
     ob = np.asarray(occluded_brute(V, F, o[sub], d[sub], np.asarray(tm_j)[sub]))
@@ -234,6 +280,7 @@ def main(argv=None):
         print(
             f"{name + ' [Mr/s]':14s} {r['jaxray_mrays_s']:12.3f} {r['mitsuba_mrays_s']:12.3f} {r['ratio_jaxray_over_mitsuba']:8.3f}"
         )
+    print(f"clock: {res['settings']['clock']}")
     print(f"bytes/triangle {res['build']['bytes_per_triangle']:.1f}; wrote {out}")
     return res
 
