@@ -1,14 +1,24 @@
 """Cone estimator study on the Cornell box (the thesis's Figures 4.26-4.28, at small sizes).
 
-1. Kernels at equal photon count and equal radius: box, cone, Epanechnikov, Gaussian cone,
-   truncated Gaussian and the naively normalised Gaussian (its 47 % underestimate shows).
-2. Fitted vs heuristic radii across photon counts, evaluated on a held-out view with a fresh photon
-   set: Mitsuba 0.6's 5 % of the bounding-sphere radius, a k-NN radius (k = 50), a fitted global
-   radius and a fitted adaptive radius (Abramson). Fit time and iterations.
-3. Voxel octree cache: per-frame time of an orbit of views read from one cache vs a photon gather
-   per view, and the difference between the two images.
+``--parts`` picks the studies (default ``radii kernels cache``):
 
-    python experiments/cone_fit.py --out results/cone_fit [--size 32] [--photons 10000 40000]
+- ``radii``: fitted against heuristic radii across photon counts. The models (global, Abramson
+  adaptive, adaptive with the Gaussian's shape, k-NN-pilot adaptive) are fitted jointly on
+  ``--train-views`` views x ``--fit-keys`` photon sets and evaluated on two held-out views x
+  ``--eval-keys`` fresh photon sets (new camera samples too). Each heuristic (fixed radii with
+  the box and Gaussian kernels, Jensen's k-NN radius, the pilot-density k-NN radius) gets its
+  best setting on that evaluation. Each method's error is split into noise and bias, and a
+  per-pixel oracle radius bounds what any radius model can reach.
+- ``kernels``: box, cone, Epanechnikov, Gaussian cone, truncated and naively normalised Gaussian at
+  equal photon count and radius (the naive one's 47 % underestimate shows).
+- ``cache``: per-frame time of an orbit of views read from one voxel octree cache against a
+  photon gather per view, and the difference between the two images.
+- ``timing``: the issue's size, a global-radius fit on one 256 x 256 view with 10^6 photon paths:
+  wall and CPU time of each stage, peak resident memory, XLA's buffers of the gradient.
+
+    python experiments/cone_fit.py --out results/cone_fit --parts radii --size 16 \
+        --photons 4000 16000
+    python experiments/cone_fit.py --out results/cone_fit_timing --parts timing
 
 Writes ``OUT/cone_fit.json`` and ``OUT/cone_fit.png``. Times are wall-clock on this machine in
 one run (compare ratios); pixels that see the emitter are left out of every MSE.
@@ -109,7 +119,9 @@ def decompose(views, model, kernel, shape):
     samples) of each view: ``mse`` = mean over replicates, ``noise`` = the per-pixel variance
     across replicates (what averaging more photon sets would remove), ``bias2`` = the squared
     error of the replicates' mean less its noise share ``noise / E`` and less the reference's own
-    noise ``ref_noise``: the error no photon count at this radius model removes."""
+    noise ``ref_noise``: the error no photon count at this radius model removes.
+    ``camera_noise`` is the part of ``noise`` that the camera samples make (the variance across
+    camera samples with one photon set): no radius removes it."""
     num = {"mse": 0.0, "noise": 0.0, "sq_mean": 0.0, "ref_noise": 0.0}
     n_e = None
     den = 0.0
@@ -123,6 +135,11 @@ def decompose(views, model, kernel, shape):
         num["sq_mean"] += float(np.sum(w * (imgs.mean(0) - ref) ** 2))
         num["ref_noise"] += float(np.sum(w * v["ref_noise"]))
         den += float(np.sum(w)) * 3
+        # the camera samples' share of the noise: one photon set, fresh camera samples
+        cam = np.stack([i.astype(np.float64) for i in images(v["camera_problems"], model,
+                                                              kernel, shape)])
+        num["camera_noise"] = num.get("camera_noise", 0.0) + float(
+            np.sum(w * np.var(cam, axis=0, ddof=1)))
     out = {k: v / den for k, v in num.items()}
     out["bias2"] = out["sq_mean"] - out["noise"] / n_e - out["ref_noise"]
     out["replicates"] = n_e
@@ -198,6 +215,10 @@ def radius_study(args, out):
             stored.append(int(ph.valid.sum()))
             for i, a in enumerate(a_held):
                 views[i]["problems"].append(gather(a, ph, jax.random.key(2000 + 10 * e + i)))
+        ph = trace(a_train[0], jax.random.key(500))
+        for i, a in enumerate(a_held):
+            views[i]["camera_problems"] = [gather(a, ph, jax.random.key(3000 + 10 * e + i))
+                                           for e in range(args.eval_keys)]
         for v in views:  # pixels that see no emitter in any replicate
             v["weights"] = np.min([emitter_free_weights(p, v["em"]) for p in v["problems"]], 0)
         all_eval = [p for v in views for p in v["problems"]]
@@ -355,7 +376,7 @@ def timing_study(args, out):
                 seed=11, progress=False).image
     t["reference_s"] = time.perf_counter() - t0
     r_bs = 0.5 * float(scene_diagonal(a))
-    R = args.gather * r_bs
+    R = args.timing_gather * r_bs
     t0 = time.perf_counter()
     ph = jax.block_until_ready(jax.jit(lambda a, key: trace_photons(
         a, key=key, num_photons=n, max_depth=6))(a, jax.random.key(1)))
@@ -366,11 +387,12 @@ def timing_study(args, out):
             a, ph, jax.random.key(3)))
     t["gather_s"] = time.perf_counter() - t0
     w = emitter_free_weights(p, em)
+    r0 = min(0.05 * r_bs, 0.5 * R)  # inside the gather radius (the radius is clipped to it)
     c0 = time.process_time()
-    res = fit_radius([p], [ref], model=model_for("global", 1, 0.05 * r_bs), weights=[w],
+    res = fit_radius([p], [ref], model=model_for("global", 1, r0), weights=[w],
                      max_steps=args.max_steps)
     c1 = time.process_time()
-    res2 = fit_radius([p], [ref], model=model_for("global", 1, 0.05 * r_bs), weights=[w],
+    res2 = fit_radius([p], [ref], model=model_for("global", 1, r0), weights=[w],
                       max_steps=args.max_steps)
     t["fit_s"] = res.time_s  # wall, compilation included
     t["fit_compiled_s"] = res2.time_s
@@ -381,7 +403,7 @@ def timing_study(args, out):
     t["load_average"] = list(os.getloadavg())
     out["timing"] = {
         "size": size, "photons": n, "stored": int(ph.valid.sum()), "spp": 1, "k": args.timing_k,
-        "gather_radius": R, **t, "fit": res.to_json(),
+        "gather_radius": R, "initial_radius": r0, **t, "fit": res.to_json(),
         "neighbour_overflow": float(jnp.mean(p.maps[0].overflow)),
         "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "gradient_memory": gradient_memory(p, ref, res.params()["radius"]),
@@ -413,6 +435,9 @@ def main(argv=None):
     ap.add_argument("--timing-photons", type=int, default=1_000_000)
     ap.add_argument("--timing-k", type=int, default=96)
     ap.add_argument("--timing-ref-spp", type=int, default=64)
+    ap.add_argument("--timing-gather", type=float, default=0.02,
+                    help="gather radius of the timing fit, fraction of the bounding-sphere radius "
+                         "(at 10^6 photons ~400 photons lie within 2 %%: k = 256 lists hold most)")
     args = ap.parse_args(argv)
     out = {"machine": {"python": platform.python_version(), "jax": jax.__version__,
                        "devices": [str(d) for d in jax.devices()]},
