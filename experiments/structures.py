@@ -40,6 +40,7 @@ import math
 import os
 import pathlib
 import platform
+import resource
 import sys
 import time
 
@@ -74,7 +75,7 @@ from jaxray.scene.description import Material, Shape
 
 DEFAULT_CONFIG = ROOT / "configs" / "experiments" / "structures.yaml"
 #: Bump when a row's meaning changes (it is part of every row key).
-ROW_VERSION = 1
+ROW_VERSION = 2
 
 _TOP = ("description", "meshes", "subdivided", "accels", "accel_options", "variants",
         "brute_max_triangles", "rays", "render", "adaptive", "peers", "full")  # fmt: skip
@@ -200,6 +201,12 @@ def load_config(path: pathlib.Path, full: bool) -> dict:
     return cfg
 
 
+def peak_rss_gib() -> float:
+    """Peak resident memory of this process so far (GiB): rows run in order, so a row's value
+    bounds what it needed (meshes, rays, builds and traversal of every earlier row included)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # ru_maxrss: KiB on Linux
+
+
 def row_key(*parts) -> str:
     blob = json.dumps([ROW_VERSION, *parts], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -235,8 +242,8 @@ def load_meshes(cfg) -> tuple[list[dict], list[str]]:
                 "name": f"{s['base']}-sub{k}",
                 "source": src,
                 "subdivisions": k,
-                "note": f"{src} subdivided {k}x by 1-to-4 midpoint subdivision "
-                "(trimesh.remesh.subdivide): a real mesh, refined",
+                "note": f"subdivided from {src} by trimesh 1-to-4 midpoint subdivision "
+                f"({k}x trimesh.remesh.subdivide): a real mesh, refined",
                 "V": np.asarray(Vs, np.float32),
                 "F": np.asarray(Fs, np.int64),
             }
@@ -334,6 +341,7 @@ def run_row(mesh, name, kind, options, cfg, rays, oracle_idx):
     t0 = time.perf_counter()
     acc = build_accel(V, F, kind=kind, **options)
     row["build_s"] = time.perf_counter() - t0
+    row["build_peak_rss_gib"] = peak_rss_gib()
     row["nbytes"] = int(acc.nbytes)
     row["bytes_per_triangle"] = acc.nbytes / max(len(F), 1)
     st = dict(acc.stats)
@@ -421,6 +429,7 @@ def run_peer_row(mesh, cfg, rays, oracle_idx):
         }
     V, F = mesh["V"], mesh["F"]
     scene, b1 = peer.build_scene(V, F)
+    del scene
     scene, b2 = peer.build_scene(V, F)
     row = {
         "mesh": mesh["name"],
@@ -521,7 +530,7 @@ CSV_COLUMNS = ("mesh", "structure", "kind", "n_triangles", "subdivisions", "buil
                "bytes_per_triangle", "sah_cost", "bvh_sah_cost", "tightness_mean",
                "bvh_tightness_mean", "hierarchy_cost", "bvh_hierarchy_cost", "coherent_mrays_s",
                "incoherent_mrays_s", "shadow_mrays_s", "render_s", "render_compile_s",
-               "oracle_exact", "skipped")  # fmt: skip
+               "oracle_exact", "peak_rss_gib", "skipped")  # fmt: skip
 
 
 def write_csv(path, rows):
@@ -652,6 +661,7 @@ def main(argv=None):
                 row["mesh_note"] = mesh["note"]
             row["key"] = key
             row["load_avg"] = list(os.getloadavg())
+            row["peak_rss_gib"] = peak_rss_gib()
             write_json(path, row)
             rows.append(row)
             print(
@@ -670,6 +680,7 @@ def main(argv=None):
         "jax_devices": [str(d) for d in jax.devices()],
         "platform": platform.platform(),
         "load_avg_at_end": list(os.getloadavg()),
+        "peak_rss_gib": peak_rss_gib(),
     }
     result = {
         "config": str(cfg_path),

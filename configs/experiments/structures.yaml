@@ -55,10 +55,10 @@ full:
     - {name: buddha, file: stanford/happy_vrip_res3.ply}
     - {name: armadillo, file: stanford/armadillo_meshlab_100k.ply}
     - {name: lucy, file: stanford/lucy_meshlab_100k.ply}
-  subdivided:
+  subdivided:                # 1-to-4 steps: bunny 2x = 1.11M, buddha 3x = 4.30M, dragon 4x = 12.2M
     - {base: bunny, target_triangles: 1000000}
-    - {base: armadillo, target_triangles: 4000000}
-    - {base: lucy, target_triangles: 10000000}
+    - {base: buddha, target_triangles: 4000000}
+    - {base: dragon, target_triangles: 10000000}
   rays:
     coherent_width: 512
     incoherent: 262144

@@ -18,7 +18,10 @@ Layout (structure of arrays, flat, sentinel-terminated):
 Faces of exactly zero area (or with non-finite vertices) are dropped at build: they can never be hit.
 """
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 
 import equinox as eqx
 import jax
@@ -42,17 +45,17 @@ def _int_for(dtype):
 
 def valid_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Bool mask of faces with nonzero area and finite vertices (host, float64)."""
-    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
-    if tri.shape[0] == 0:
+    faces = np.asarray(faces)
+    if faces.shape[0] == 0:
         return np.zeros(0, bool)
-    a = tri[:, 1] - tri[:, 0]
-    b = tri[:, 2] - tri[:, 0]
-    nz = (
-        (a[:, 1] * b[:, 2] != a[:, 2] * b[:, 1])
-        | (a[:, 2] * b[:, 0] != a[:, 0] * b[:, 2])
-        | (a[:, 0] * b[:, 1] != a[:, 1] * b[:, 0])
-    )
-    return np.isfinite(tri).all(axis=(1, 2)) & nz
+    vt = np.asarray(vertices, np.float64).T  # components first: gathers of contiguous rows
+    fin = np.isfinite(vt).all(axis=0)
+    f0, f1, f2 = (np.ascontiguousarray(faces[:, i]) for i in range(3))
+    p0 = [vt[c][f0] for c in range(3)]
+    a = [vt[c][f1] - p0[c] for c in range(3)]
+    b = [vt[c][f2] - p0[c] for c in range(3)]
+    nz = (a[1] * b[2] != a[2] * b[1]) | (a[2] * b[0] != a[0] * b[2]) | (a[0] * b[1] != a[1] * b[0])
+    return fin[f0] & fin[f1] & fin[f2] & nz
 
 
 def _half_area(lo, hi):
@@ -70,19 +73,202 @@ def _capacity(n: int, minimum: int) -> int:
     return -(-n // step) * step
 
 
-def _half_area_t(lo, hi):
-    """``_half_area`` for boxes stored component-first, ``(3, ...)`` (also in float64)."""
-    e = np.maximum(np.asarray(hi, np.float64) - lo, 0)
-    e = np.where(np.isfinite(e), e, 0)
+def _half_area_t(lo, hi, dtype):
+    """``_half_area`` for boxes stored component-first, ``(3, ...)``, computed in ``dtype``
+    (float64 where float32 could overflow)."""
+    e = np.asarray(hi, dtype) - lo
+    np.maximum(e, 0, out=e)  # empty boxes (inf, -inf) have zero area
     return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 
 
-def _segment_bounds(lo, hi, offsets):
-    return np.minimum.reduceat(lo, offsets, axis=0), np.maximum.reduceat(hi, offsets, axis=0)
+def _binned_sah(w_lo, w_hi, cnt, offsets, B, area_dt, pool=None):
+    """Best binned-SAH split of every open node at once (Wald 2007, pbrt-v4 ``BVHAggregate``):
+    ``B`` bins of equal width over the centroid range on each axis, the cost
+    ``A(left) N(left) + A(right) N(right)`` at every bin boundary from prefix/suffix sweeps.
+
+    ``w_lo, w_hi`` (3, m): the triangle boxes of the ``k`` nodes, node after node (``cnt``
+    triangles each from ``offsets``). Returns per node the best axis, bin boundary (the left side
+    takes bins ``<= split``) and cost (``inf`` where no boundary has triangles on both sides), the
+    exact boxes of both sides (2, k, 3) each, and every triangle's bin key ``bin * k + node`` on
+    each axis (3, m). With a thread ``pool``, the binning runs as six jobs (axis x half).
+    """
+    k = len(cnt)
+    c = w_lo + w_hi  # twice the centroids: the bin of a triangle does not depend on the factor
+    cmin = np.minimum.reduceat(c, offsets, axis=1)
+    cmax = np.maximum.reduceat(c, offsets, axis=1)
+    ext = cmax - cmin
+    scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
+    seg = np.repeat(np.arange(k, dtype=np.int32), cnt)
+    keys = np.empty(c.shape, np.int32)  # int32: faster casts and ufunc.at than intp
+    best_cost = np.full(k, np.inf)
+    best_axis = np.zeros(k, np.int64)
+    best_split = np.zeros(k, np.int64)
+    box_l = np.zeros((2, 3, k), w_lo.dtype)  # child boxes of the best split, from the bins
+    box_r = np.zeros((2, 3, k), w_lo.dtype)
+    rows = np.arange(k)
+
+    def bin_axis(a, e0, e1):  # bins of triangles e0:e1 on axis a: counts, boxes
+        if e0 == 0 and e1 == c.shape[1]:
+            t = c[a] - np.repeat(cmin[a], cnt)
+            t *= np.repeat(scale[a], cnt)
+            sg = seg
+        else:
+            sg = seg[e0:e1]
+            t = c[a, e0:e1] - cmin[a][sg]
+            t *= scale[a][sg]
+        key = keys[a, e0:e1]
+        key[:] = t  # truncation = floor: t >= 0
+        np.minimum(key, B - 1, out=key)
+        key *= k
+        key += sg
+        n_bin = np.bincount(key, minlength=k * B)
+        blo = np.full((3, k * B), np.inf, w_lo.dtype)
+        bhi = np.full((3, k * B), -np.inf, w_lo.dtype)
+        for ax in range(3):  # 1-D ufunc.at has a fast path; 2-D is ~50x slower
+            np.minimum.at(blo[ax], key, w_lo[ax, e0:e1])
+            np.maximum.at(bhi[ax], key, w_hi[ax, e0:e1])
+        return n_bin, blo, bhi
+
+    m = c.shape[1]
+    if pool is None:
+        binned = [bin_axis(a, 0, m) for a in range(3)]
+    else:  # few large nodes: every axis in two halves, in the pool's threads
+        h = m // 2
+        halves = [(a, 0, h) for a in range(3)] + [(a, h, m) for a in range(3)]
+        parts = list(pool.map(lambda t: bin_axis(*t), halves))
+        binned = [
+            (p[0] + q[0], np.minimum(p[1], q[1]), np.maximum(p[2], q[2]))
+            for p, q in zip(parts[:3], parts[3:], strict=True)
+        ]
+    for a in range(3):
+        n_bin, blo, bhi = binned[a]
+        n_bin = n_bin.reshape(B, k)
+        # (3, B, k) layout: every step of the bin sweeps is one vector operation over the nodes
+        blo, bhi = blo.reshape(3, B, k), bhi.reshape(3, B, k)
+        l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
+        l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
+        r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
+        r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
+        l_n = np.cumsum(n_bin, axis=0)[:-1]
+        r_n = cnt - l_n
+        l_nf, r_nf = l_n.astype(area_dt), r_n.astype(area_dt)
+        cost = _half_area_t(l_lo, l_hi, area_dt) * l_nf + _half_area_t(r_lo, r_hi, area_dt) * r_nf
+        cost = np.where((l_n > 0) & (r_n > 0), cost, np.inf)
+        j = np.argmin(cost, axis=0)
+        cj = cost[j, rows]
+        better = cj < best_cost
+        best_cost = np.where(better, cj, best_cost)
+        best_axis = np.where(better, a, best_axis)
+        best_split = np.where(better, j, best_split)
+        box_l[0][:, better] = l_lo[:, j, rows][:, better]
+        box_l[1][:, better] = l_hi[:, j, rows][:, better]
+        box_r[0][:, better] = r_lo[:, j, rows][:, better]
+        box_r[1][:, better] = r_hi[:, j, rows][:, better]
+    return (
+        best_axis,
+        best_split,
+        best_cost,
+        box_l.transpose(0, 2, 1),
+        box_r.transpose(0, 2, 1),
+        keys,
+    )
 
 
-def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.0):
-    """Host build. Returns a dict of numpy arrays and stats."""
+#: Open nodes at which the build forks into independent subtree jobs (see ``build_bvh_arrays``)
+_FORK_OPEN = 8
+
+
+def _split_levels(
+    w_lo, w_hi, w_id, start, count, order, leaf_size, bins, area_dt, stop_open=None, pool=None
+):
+    """Split the nodes ``(start, count)`` (over rows of ``order``) and all their descendants by
+    binned SAH, one tree level per step, every node of a level at once.
+
+    The working set ``w_lo, w_hi`` (3, m) and ``w_id`` (m,) holds the boxes and ids of the
+    triangles of the open nodes (``count > leaf_size``), node after node; triangles of a new leaf
+    leave it and are written to their final place in ``order``. Returns ``(levels, firsts, work)``:
+    ``levels[j] = (start, count, lo, hi)`` of the nodes ``j + 1`` levels below the input,
+    ``firsts[j]`` per node of level ``j`` (0 = the input) the index of its first child in the next
+    level or -1 (the second child follows it), and the working set of the last level's open nodes
+    (when ``stop_open`` stopped the descent at a level with that many open nodes). ``pool``: a
+    thread pool for the binning (see ``_binned_sah``).
+    """
+    levels, firsts = [], []
+    while True:
+        is_open = count > leaf_size
+        first = np.full(len(count), -1, np.int64)
+        firsts.append(first)
+        k = int(is_open.sum())
+        if k == 0 or (stop_open is not None and k >= stop_open):
+            return levels, firsts, (w_lo, w_hi, w_id)
+        first[is_open] = 2 * np.arange(k)
+        cnt, open_start = count[is_open], start[is_open]
+        # fewer bins once nodes are small (deep levels hold most nodes; 16 bins for 10 triangles
+        # only cost time)
+        B = int(min(bins, max(4, int(np.median(cnt)) // 2)))
+        total = int(cnt.sum())
+        offsets = np.zeros(k, np.int64)
+        np.cumsum(cnt[:-1], out=offsets[1:])
+        best_axis, best_split, best_cost, box_l, box_r, keys = _binned_sah(
+            w_lo, w_hi, cnt, offsets, B, area_dt, pool
+        )
+        # side of every triangle: its bin on the node's best axis against the best split
+        ax_e = np.repeat(best_axis, cnt)
+        kb = np.where(ax_e == 0, keys[0], np.where(ax_e == 1, keys[1], keys[2]))
+        go_left = kb <= np.repeat(best_split * k + np.arange(k), cnt)
+        local = np.arange(total) - np.repeat(offsets, cnt)
+        fallback = ~np.isfinite(best_cost)  # all centroids in one bin: split the range in half
+        if fallback.any():
+            fb_e = np.repeat(fallback, cnt)
+            go_left[fb_e] = (local < np.repeat(cnt // 2, cnt))[fb_e]
+        # stable partition inside every node: rank of each triangle within its child
+        cl = np.cumsum(go_left, dtype=np.int64)
+        base = cl[offsets] - go_left[offsets]  # lefts before each node
+        n_left = np.append(base[1:], cl[-1]) - base
+        lb = cl - np.repeat(base, cnt)  # lefts up to and including this triangle
+        rank = np.where(go_left, lb - 1, local - lb)
+        ch_count = np.stack([n_left, cnt - n_left], axis=1).reshape(-1)
+        ch_start = np.stack([open_start, open_start + n_left], axis=1).reshape(-1)
+        child = 2 * np.repeat(np.arange(k), cnt) + ~go_left
+        ch_lo = np.stack([box_l[0], box_r[0]], axis=1).reshape(-1, 3)
+        ch_hi = np.stack([box_l[1], box_r[1]], axis=1).reshape(-1, 3)
+        if fallback.any():  # exact boxes of median-split children from their triangles
+            fc = np.repeat(fallback, 2)
+            ch_lo[fc], ch_hi[fc] = np.inf, -np.inf
+            sel = child[fb_e]
+            for ax in range(3):
+                np.minimum.at(ch_lo[:, ax], sel, w_lo[ax][fb_e])
+                np.maximum.at(ch_hi[:, ax], sel, w_hi[ax][fb_e])
+        # new working set: triangles of the open children first (child after child), those of
+        # leaf children after them; one inverse permutation moves everything
+        ch_open = ch_count > leaf_size
+        sizes = np.where(ch_open, ch_count, 0)
+        m_open = int(sizes.sum())
+        dst0 = np.zeros(2 * k, np.int64)
+        np.cumsum(sizes[:-1], out=dst0[1:])
+        leaf0 = np.zeros(2 * k, np.int64)
+        np.cumsum((ch_count - sizes)[:-1], out=leaf0[1:])
+        dst0 = np.where(ch_open, dst0, m_open + leaf0)
+        src = np.empty(total, np.int64)
+        src[dst0[child] + rank] = np.arange(total)
+        if m_open < total:  # triangles of new leaves: to their final place
+            leaves_c = np.nonzero(~ch_open & (ch_count > 0))[0]
+            pos = np.repeat(ch_start[leaves_c] - (m_open + leaf0[leaves_c]), ch_count[leaves_c])
+            pos += np.arange(m_open, total)
+            order[pos] = w_id[src[m_open:]]
+        stay = src[:m_open]
+        w_lo, w_hi, w_id = np.take(w_lo, stay, axis=1), np.take(w_hi, stay, axis=1), w_id[stay]
+        levels.append((ch_start, ch_count, ch_lo, ch_hi))
+        start, count = ch_start, ch_count
+
+
+def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.0, threads=None):
+    """Host build. Returns a dict of numpy arrays and stats.
+
+    Below the first level with ``_FORK_OPEN`` open nodes, the subtree of every open node is built
+    on its own (its levels pick their bin counts from that subtree alone), as independent jobs on
+    ``threads`` threads (default: the cores, at most 2). The tree does not depend on ``threads``.
+    """
     t_start = time.perf_counter()
     vertices = np.asarray(vertices)
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
@@ -91,132 +277,94 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         raise ValueError(f"build_accel(kind='bvh'): leaf_size must be in [1, 64], got {leaf_size}")
     if bins < 2:
         raise ValueError(f"build_accel(kind='bvh'): bins must be >= 2, got {bins}")
+    if threads is None:
+        threads = min(2, os.cpu_count() or 1)  # the machines this is measured on have 2
     leaf_bits = max(1, int(np.ceil(np.log2(leaf_size))))
-    keep = np.nonzero(valid_faces(vertices, faces))[0]
-    tri = vertices.astype(fdt)[faces[keep]]  # (n, 3, 3)
-    n = tri.shape[0]
+    if threads > 1 and len(faces) > 65536:  # the two halves in two threads
+        h = len(faces) // 2
+        with ThreadPoolExecutor(2) as ex:
+            ok = list(ex.map(lambda f: valid_faces(vertices, f), (faces[:h], faces[h:])))
+        keep = np.nonzero(np.concatenate(ok))[0]
+    else:
+        keep = np.nonzero(valid_faces(vertices, faces))[0]
+    kept = faces[keep]
+    n = len(kept)
     max_code = ((n + leaf_size) << leaf_bits) + _traverse.leaf_bias(fdt)
     if n and max_code >= np.iinfo(np.int32).max and fdt == np.float32:
         raise ValueError(f"build_accel(kind='bvh'): too many triangles ({n}) for int32 leaf refs")
     # build math in the storage precision (float32 by default: bounds are exact, SAH is a heuristic)
-    tlo = tri.min(axis=1)
-    thi = tri.max(axis=1)
-    cent = 0.5 * (tlo + thi)
-
-    order = np.arange(n, dtype=np.int64)
-    # build nodes, appended level by level: start, count, box; parent -> first child links
-    b_start, b_count, b_lo, b_hi, links = [], [], [], [], []
-    n_built = 0
-
-    def add_nodes(starts, counts, lo, hi):
-        nonlocal n_built
-        b_start.append(starts)
-        b_count.append(counts)
-        b_lo.append(lo)
-        b_hi.append(hi)
-        ids = n_built + np.arange(len(starts))
-        n_built += len(starts)
-        return ids
+    vt = np.ascontiguousarray(vertices.astype(fdt).T)
+    corners = [np.take(vt, kept[:, i], axis=1) for i in range(3)]  # (3, n) each
+    w_lo = np.minimum(np.minimum(corners[0], corners[1]), corners[2])
+    w_hi = np.maximum(np.maximum(corners[0], corners[1]), corners[2])
+    del corners
 
     if n:
-        root_lo, root_hi = tlo.min(axis=0), thi.max(axis=0)
+        root_lo, root_hi = w_lo.min(axis=1), w_hi.max(axis=1)
     else:
         root_lo, root_hi = np.full(3, np.inf), np.full(3, -np.inf)
-    open_ids = add_nodes(np.array([0]), np.array([n]), root_lo[None], root_hi[None])
-    open_start, open_count = np.array([0]), np.array([n])
-    depth = 0
-    while True:
-        m = open_count > leaf_size
-        open_ids, open_start, open_count = open_ids[m], open_start[m], open_count[m]
-        k = len(open_ids)
-        if k == 0:
-            break
-        depth += 1
-        # fewer bins once nodes are small (deep levels hold most nodes; 16 bins for 10 triangles
-        # only cost time)
-        B = int(min(bins, max(4, int(np.median(open_count)) // 2)))
-        offsets = np.concatenate([[0], np.cumsum(open_count)[:-1]])
-        total = int(open_count.sum())
-        seg = np.repeat(np.arange(k, dtype=np.int32), open_count)
-        local = np.arange(total) - offsets[seg]
-        pos = open_start[seg] + local
-        ids = order[pos]
-        c = cent[ids]
-        lo, hi = tlo[ids], thi[ids]
-        lo_t, hi_t = np.ascontiguousarray(lo.T), np.ascontiguousarray(hi.T)
-        cmin, cmax = _segment_bounds(c, c, offsets)
-        ext = cmax - cmin
-        scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
-        binidx = np.clip(((c - cmin[seg]) * scale[seg]).astype(np.int32), 0, B - 1)  # (total, 3)
-        best_cost = np.full(k, np.inf)
-        best_axis = np.zeros(k, np.int64)
-        best_split = np.zeros(k, np.int64)
-        box_l = np.zeros((2, k, 3), lo.dtype)  # child boxes of the best split, from the bins
-        box_r = np.zeros((2, k, 3), lo.dtype)
-        rows = np.arange(k)
-        for a in range(3):
-            key = seg * B + binidx[:, a]
-            cnt = np.bincount(key, minlength=k * B).reshape(k, B)
-            blo = np.full((3, k * B), np.inf, lo.dtype)
-            bhi = np.full((3, k * B), -np.inf, lo.dtype)
-            for ax in range(3):  # 1-D ufunc.at has a fast path; 2-D is ~50x slower
-                np.minimum.at(blo[ax], key, lo_t[ax])
-                np.maximum.at(bhi[ax], key, hi_t[ax])
-            # (3, k, B) layout: the bin sweeps run along the contiguous last axis
-            blo, bhi = blo.reshape(3, k, B), bhi.reshape(3, k, B)
-            l_lo = np.minimum.accumulate(blo, axis=2)[..., :-1]
-            l_hi = np.maximum.accumulate(bhi, axis=2)[..., :-1]
-            r_lo = np.minimum.accumulate(blo[..., ::-1], axis=2)[..., ::-1][..., 1:]
-            r_hi = np.maximum.accumulate(bhi[..., ::-1], axis=2)[..., ::-1][..., 1:]
-            l_n = np.cumsum(cnt, axis=1)[:, :-1]
-            r_n = open_count[:, None] - l_n
-            cost = _half_area_t(l_lo, l_hi) * l_n + _half_area_t(r_lo, r_hi) * r_n
-            cost = np.where((l_n > 0) & (r_n > 0), cost, np.inf)
-            j = np.argmin(cost, axis=1)
-            cj = cost[np.arange(k), j]
-            better = cj < best_cost
-            best_cost = np.where(better, cj, best_cost)
-            best_axis = np.where(better, a, best_axis)
-            best_split = np.where(better, j, best_split)
-            box_l[0][better] = l_lo[:, rows, j].T[better]
-            box_l[1][better] = l_hi[:, rows, j].T[better]
-            box_r[0][better] = r_lo[:, rows, j].T[better]
-            box_r[1][better] = r_hi[:, rows, j].T[better]
-        fallback = ~np.isfinite(best_cost)  # all centroids in one bin: split the range in half
-        go_left = binidx[np.arange(total), best_axis[seg]] <= best_split[seg]
-        go_left = np.where(fallback[seg], local < open_count[seg] // 2, go_left)
-        # stable partition inside every segment
-        cl = np.cumsum(go_left)
-        seg_base = np.concatenate([[0], cl])[offsets]  # lefts before the segment
-        lefts_before = cl - go_left - seg_base[seg]
-        n_left = np.add.reduceat(go_left.astype(np.int64), offsets)
-        new_local = np.where(go_left, lefts_before, n_left[seg] + (local - lefts_before))
-        order[open_start[seg] + new_local] = ids
-        n_right = open_count - n_left
-        ch_lo = np.stack([box_l[0], box_r[0]], axis=1).reshape(-1, 3)
-        ch_hi = np.stack([box_l[1], box_r[1]], axis=1).reshape(-1, 3)
-        if fallback.any():  # exact boxes of median-split children from the partitioned triangles
-            dst = offsets[seg] + new_local
-            lo_new = np.empty_like(lo)
-            hi_new = np.empty_like(hi)
-            lo_new[dst], hi_new[dst] = lo, hi
-            ch_off = np.stack([offsets, offsets + n_left], axis=1).reshape(-1)
-            f_lo, f_hi = _segment_bounds(lo_new, hi_new, ch_off)
-            fb = np.repeat(fallback, 2)
-            ch_lo[fb], ch_hi[fb] = f_lo[fb], f_hi[fb]
-        ch_start = np.stack([open_start, open_start + n_left], axis=1).reshape(-1)
-        ch_count = np.stack([n_left, n_right], axis=1).reshape(-1)
-        ch_ids = add_nodes(ch_start, ch_count, ch_lo, ch_hi)
-        links.append((open_ids, ch_ids[0::2]))
-        open_ids, open_start, open_count = ch_ids, ch_start, ch_count
+    # SAH areas in the storage precision unless their products could overflow it
+    span = float(np.max(np.asarray(root_hi, np.float64) - root_lo)) if n else 0.0
+    area_dt = fdt if span < 1e15 else np.float64
+    order = np.arange(n, dtype=np.int64)
+    work = (w_lo, w_hi, np.arange(n, dtype=np.int64))
+    del w_lo, w_hi
+    root = (np.array([0]), np.array([n]), root_lo[None], root_hi[None])
+    opts = (order, leaf_size, bins, area_dt)
+    # the top levels together (their binning in the threads), then the subtree of every open node
+    # of the first level with _FORK_OPEN open nodes on its own: independent jobs, largest first
+    with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
+        levels, firsts, work = _split_levels(
+            *work, *root[:2], *opts, stop_open=_FORK_OPEN, pool=pool
+        )
+        levels.insert(0, root)
+        top_start, top_count = levels[-1][:2]
+        is_open = np.nonzero(top_count > leaf_size)[0]
+        oc = top_count[is_open]
+        cut = np.concatenate([[0], np.cumsum(oc)])
+        jobs = [
+            (*(w[..., cut[j] : cut[j + 1]] for w in work), top_start[i : i + 1], oc[j : j + 1])
+            for j, i in enumerate(is_open)
+        ]
+        del work
 
-    left = np.full(n_built, -1, np.int64)
-    for parents, first in links:
-        left[parents] = first
+        def run(j):  # drops the job's share of the top working set once it is split
+            job, jobs[j] = jobs[j], None
+            return _split_levels(*job, *opts)[:2]
+
+        lpt = np.argsort(-oc, kind="stable").tolist()
+        done = dict(zip(lpt, (pool.map if pool else map)(run, lpt), strict=True))
+    done = [done[j] for j in range(len(oc))]
+    n_lv = [[len(x[1]) for x in lv] for lv, _ in done]
+
+    def shifts(d):  # first index of every job's nodes in the merged level d below the fork
+        return np.cumsum([0] + [sz[d] if d < len(sz) else 0 for sz in n_lv])
+
+    sh = shifts(0)
+    for j, (_, fj) in enumerate(done):
+        firsts[-1][is_open[j]] = fj[0][0] + sh[j]
+    for d in range(max((len(lv) for lv, _ in done), default=0)):
+        parts = [lv[d] for lv, _ in done if d < len(lv)]
+        levels.append(tuple(np.concatenate(c) for c in zip(*parts, strict=True)))
+        sh = shifts(d + 1)
+        firsts.append(
+            np.concatenate(
+                [
+                    np.where(fj[d + 1] >= 0, fj[d + 1] + sh[j], -1)
+                    for j, (lv, fj) in enumerate(done)
+                    if d < len(lv)
+                ]
+            )
+        )
+    depth = len(levels) - 1
+    # node ids: level after level (root 0), children of a node adjacent
+    sizes = [len(x[1]) for x in levels]
+    level_off = np.concatenate([[0], np.cumsum(sizes)])
+    left = np.concatenate(
+        [np.where(f >= 0, f + level_off[j + 1], -1) for j, f in enumerate(firsts)]
+    )
+    start, count, nlo, nhi = (np.concatenate(c) for c in zip(*levels, strict=True))
     right = np.where(left >= 0, left + 1, -1)
-    start = np.concatenate(b_start)
-    count = np.concatenate(b_count)
-    nlo, nhi = np.concatenate(b_lo), np.concatenate(b_hi)
     is_inner = left >= 0
     if n <= leaf_size:  # root is a leaf: wrap it in an inner node with one empty child
         is_inner[0] = True
@@ -250,8 +398,9 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     nodes[:n_inner] = np.concatenate([a_box.astype(fdt), b_box.astype(fdt), refs.view(fdt)], axis=1)
 
     prim = keep[order].astype(idt)
-    tris = np.zeros((_capacity(n + leaf_size, 256), 10), fdt)
-    tris[:n, :9] = tri[order].reshape(n, 9)
+    tris = np.empty((_capacity(n + leaf_size, 256), 10), fdt)
+    tris[n:] = 0
+    tris[:n, :9] = vertices.astype(fdt)[kept[order]].reshape(n, 9)
     tris[:n, 9] = prim.view(fdt)
 
     # SAH cost (relative to the root surface area; traversal cost per inner node, 1 per triangle)
@@ -342,8 +491,11 @@ def collapse_wide(tree: dict, width: int, leaf_bits: int, dtype):
     depth = len(slot_rows)
     stack = max(16, -(-(depth * (width - 1) + 2) // 8) * 8)
     n_children = (~is_empty).sum(axis=1)
-    stats = {"n_wide_nodes": int(n_wide), "wide_depth": int(depth),
-             "mean_children": float(n_children.mean()) if n_wide else 0.0}
+    stats = {
+        "n_wide_nodes": int(n_wide),
+        "wide_depth": int(depth),
+        "mean_children": float(n_children.mean()) if n_wide else 0.0,
+    }
     return nodes, stack, stats
 
 
@@ -405,14 +557,16 @@ class BVH(AbstractAccel):
 def build_bvh(
     vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=None,
     width=2,
+    build_threads=None,
 ) -> BVH:
     """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options.
     ``width`` 4 or 8 collapses the binary SAH tree into wide nodes (``collapse_wide``), whose
     child boxes are tested together in one node visit. ``node_steps`` defaults to 2 for binary
-    nodes and 1 for wide ones (measured best for each)."""
+    nodes and 1 for wide ones (measured best for each). ``build_threads``: threads of the host
+    build (default: the cores, at most 2; the tree is the same for any count)."""
     if node_steps is None:
         node_steps = 2 if width == 2 else 1
-    arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins)
+    arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins, threads=build_threads)
     stats = dict(arrs["stats"])
     nodes, stack = arrs["nodes"], arrs["stack_size"]
     if width != 2:
