@@ -68,14 +68,16 @@ def test_photon_integrator_caustic_map(caustic_scene, caustic_ref):
     assert starved_b < 0.75 * got_b, (starved_b, got_b)
 
 
-def test_caustic_converges_towards_path_traced_reference(caustic_scene, caustic_ref):
+@pytest.mark.parametrize("guide", [0.0, 0.5])
+def test_caustic_converges_towards_path_traced_reference(caustic_scene, caustic_ref, guide):
+    # guide 0.5: half the photons aimed at the glass sphere (mixture pdf): the same limit.
     ref = caustic_ref
     errors = {}
 
     def record(i, image, stats):
         errors[i + 1] = relmse(image, ref)
 
-    scene = _sppm(caustic_scene, photons_per_pass=16_384, initial_radius=0.02)
+    scene = _sppm(caustic_scene, photons_per_pass=16_384, initial_radius=0.02, guide=guide)
     result = jaxray.render(scene, spp=32, seed=3, progress=False, callback=record)
     e = [errors[k] for k in (1, 4, 32)]
     assert e[0] > e[1] > e[2], errors

@@ -6,9 +6,10 @@ Every iteration (one camera sample per pixel):
 1. the camera ray is followed through delta bounces to its first non-delta surface, the pixel's
    *visible point*; emission seen on the way and next-event estimation at the visible point go into
    the pixel's direct sum ``Ld``;
-2. ``photons_per_pass`` photon paths are traced from the lights; photons with at least one bounce
-   (direct light is the shadow rays' job) are put in a sorted hash grid whose cell is the largest
-   current radius;
+2. ``photons_per_pass`` photon paths are traced from the lights (optionally with a fraction
+   ``guide`` aimed at the specular surfaces, see :func:`jaxray.photons.tracing.emit_photons`);
+   photons with at least one bounce (direct light is the shadow rays' job) are stored and put in
+   a sorted hash grid whose cell is the largest current radius;
 3. every visible point gathers the photons within its own radius ``r``:
    ``phi = beta_vp * sum_p f(wo, wi_p) Phi_p`` over ``M`` photons (a gather per pixel, no
    scatter-add);
@@ -40,9 +41,15 @@ from .path import _camera_rays
 class SPPMIntegrator(eqx.Module):
     max_depth: int = eqx.field(static=True, default=8)
     photons_per_pass: int = eqx.field(static=True, default=65_536)
-    #: Stored-photon capacity per iteration (0: ``photons_per_pass * max_depth``, which cannot
-    #: overflow); overflowing iterations are counted in the stats.
+    #: Stored-photon capacity per iteration (0: ``photons_per_pass * (max_depth - 1)``, which
+    #: cannot overflow); overflowing iterations are counted in the stats. Only photons with at
+    #: least one bounce are stored, so scenes where most light paths end after their first
+    #: diffuse hit need far less (the grid build sorts ``photon_capacity`` entries).
     photon_capacity: int = eqx.field(static=True, default=0)
+    #: Fraction of photons emitted towards the specular surfaces' bounding sphere
+    #: (:func:`jaxray.photons.tracing.emit_photons`; 0 = the lights' own distribution). Static:
+    #: it selects the emission program.
+    guide: float = eqx.field(static=True, default=0.0)
     #: Initial gather radius as a fraction of the scene's bounding-box diagonal.
     initial_radius: float = 0.01
     #: Fraction of new photons kept per iteration (Knaus & Zwicker's alpha; pbrt's 2/3).
@@ -62,6 +69,8 @@ class SPPMIntegrator(eqx.Module):
             raise ValueError(f"initial_radius is {self.initial_radius}; expected > 0")
         if not 0 < self.alpha < 1:
             raise ValueError(f"alpha is {self.alpha}; expected 0 < alpha < 1")
+        if not 0 <= self.guide < 1:
+            raise ValueError(f"guide is {self.guide}; expected 0 <= guide < 1")
 
     def init_state(self, scene: SceneArrays) -> dict:
         p = scene.camera.height * scene.camera.width
@@ -97,7 +106,7 @@ class SPPMIntegrator(eqx.Module):
         h, w = cam.height, cam.width
         p = h * w
         idx = jnp.arange(p, dtype=jnp.int32)
-        capacity = self.photon_capacity or self.photons_per_pass * self.max_depth
+        capacity = self.photon_capacity or self.photons_per_pass * max(self.max_depth - 1, 1)
 
         def iteration(j, carry):
             total, bad, state = carry
@@ -123,9 +132,8 @@ class SPPMIntegrator(eqx.Module):
                 max_depth=self.max_depth,
                 capacity=capacity,
                 rr_depth=self.rr_depth,
-            )
-            photons = eqx.tree_at(
-                lambda ph: ph.valid, photons, photons.valid & (photons.bounces >= 1)
+                min_bounces=1,
+                guide=self.guide,
             )
             radius = state["radius"]
             cell = jnp.max(jnp.where(vp.found, radius, 0.0))
