@@ -13,12 +13,13 @@ Launch, e.g. two machines (or two processes on one) with one GPU each::
 
 On a cluster whose launcher JAX recognises (SLURM, Open MPI, Kubernetes), ``JAXRAY_DISTRIBUTED=1``
 alone is enough: ``jax.distributed.initialize()`` reads the job's environment. On CPU the
-processes exchange data through gloo collectives. Integrators with their own pass program
+processes exchange data through gloo collectives (JAX's default). Integrators with their own pass program
 (``render_pass``: SPPM, photon mapping, radiosity...) run in one process only.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import jax
@@ -29,6 +30,7 @@ from jax.sharding import PartitionSpec as P
 from ._errors import ConfigError
 
 _ENV = ("JAXRAY_COORDINATOR", "JAXRAY_NUM_PROCESSES", "JAXRAY_PROCESS_ID")
+_BARRIERS = itertools.count()
 
 
 def initialize(
@@ -40,8 +42,6 @@ def initialize(
     JAX call. Arguments left out are taken from the launcher's environment (see module doc)."""
     if jax.distributed.is_initialized():
         return
-    # CPU processes need a collectives implementation; harmless on accelerators.
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(
         coordinator_address=coordinator_address,
         num_processes=num_processes,
@@ -73,6 +73,17 @@ def is_multiprocess() -> bool:
 
 def is_main_process() -> bool:
     return jax.process_index() == 0
+
+
+def barrier(name: str, timeout_s: float = 3600.0) -> None:
+    """Wait until every process reaches ``barrier(name)`` (a no-op in a single process). Called
+    between compiling and running a pass program: processes compile at different speeds, and the
+    CPU collectives give up after 30 s of waiting for a peer."""
+    if is_multiprocess():
+        from jax._src import distributed as _state  # the client has no public accessor
+
+        # every process makes the same calls in the same order, so the n-th barrier matches
+        _state.global_state.client.wait_at_barrier(f"{name}-{next(_BARRIERS)}", int(timeout_s * 1000))
 
 
 def replicate(tree):

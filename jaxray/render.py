@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 
 from ._errors import JaxrayError, SceneError
 from ._sharding import devices, map_batch
+from .distributed import barrier, is_main_process, is_multiprocess, replicate, replicated_output
 from .integrators.registry import make
 from .scene.arrays import SceneArrays, scene_arrays
 from .scene.description import Scene
@@ -46,7 +47,7 @@ BYTES_PER_PATH = 640
 
 def available_memory_bytes() -> int:
     """Memory the render may use: free device memory on accelerators, MemAvailable on the host."""
-    dev = devices()[0]
+    dev = jax.local_devices()[0]
     stats = getattr(dev, "memory_stats", lambda: None)()
     if stats and "bytes_limit" in stats:
         return int(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
@@ -170,7 +171,9 @@ def _build_step(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int
     def step(arrays, seed, index, total, nonfinite, *state):
         key = jax.random.fold_in(jax.random.key(seed), index)
         pixel_sum, bad, *state = one_pass(arrays, key, *state)
-        return (total + pixel_sum, nonfinite + jnp.asarray(bad, jnp.int32), *state)
+        # several processes: the sums on every device, so each process can read them
+        return (replicated_output(total + pixel_sum),
+                replicated_output(nonfinite + jnp.asarray(bad, jnp.int32)), *state)  # fmt: skip
 
     return jax.jit(step)
 
@@ -268,6 +271,13 @@ def render(
         arrays, host_stats = scene_arrays(scene)
     else:
         host_stats = {"accel_build_s": 0.0, "num_triangles": int(arrays.tri_p.shape[0])}
+    if is_multiprocess():
+        if not hasattr(integ, "radiance"):
+            raise SceneError(
+                f"{scene.source}: integrator {type(integ).__name__} renders in one process only "
+                f"(this run has {jax.process_count()} processes)"
+            )
+        arrays = replicate(arrays)
     spp_pass = plan_pass(scene, int(spp), spp_per_pass or scene.integrator.spp_per_pass)
     n_pass = int(spp) // spp_pass
     h, w = scene.camera.height, scene.camera.width
@@ -277,6 +287,7 @@ def render(
     compiled, cached = _compiled_step(integ, arrays, spp_pass, num_devices,
                                       () if state is None else (state,))  # fmt: skip
     compile_s = time.perf_counter() - t0
+    barrier("jaxray-render")  # processes compile at different speeds
 
     if progress is None:
         progress = sys.stderr.isatty()
@@ -322,7 +333,8 @@ def render(
         bar.update(1)
         if save:
             t1 = time.perf_counter()
-            _save_checkpoint(checkpoint, fingerprint, i + 1, total, t_render, state)
+            if is_main_process():  # several processes: one file, written once
+                _save_checkpoint(checkpoint, fingerprint, i + 1, total, t_render, state)
             last_save = time.perf_counter()
             checkpoint_s += last_save - t1
         if call:
