@@ -11,7 +11,7 @@ For each scene (``cbox``: ``cornell/mitsuba3_cbox/cbox-rgb.xml`` with the brute-
 ``bench_materials.py``) it times one compiled jaxray pass (``time.process_time``, best of
 ``--reps``) and one Mitsuba render of the same scene with one Dr.Jit thread (after a warm-up that
 compiles its kernel), and reports CPU microseconds per sample and their ratio. jaxray's compile
-time is reported apart.
+time (wall and CPU) is reported apart.
 """
 
 from __future__ import annotations
@@ -34,14 +34,15 @@ from jaxray.render import _build_pass, make_integrator
 from jaxray.scene.arrays import scene_arrays
 
 
-def jaxray_cpu_us(scene, spp: int, reps: int) -> tuple[float, float]:
-    """(CPU us per sample, compile s) of one pass of ``spp`` samples per pixel."""
+def jaxray_cpu_us(scene, spp: int, reps: int) -> tuple[float, float, float]:
+    """(CPU us per sample, compile wall s, compile CPU s) of one pass of ``spp`` samples per
+    pixel."""
     arrays, _ = scene_arrays(scene)
     step = _build_pass(make_integrator(scene), arrays, spp, None)
     key = jax.random.key(0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     compiled = step.lower(arrays, key).compile()
-    compile_s = time.perf_counter() - t0
+    compile_s, compile_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     jax.block_until_ready(compiled(arrays, key))
     best = float("inf")
     for i in range(reps):
@@ -49,7 +50,7 @@ def jaxray_cpu_us(scene, spp: int, reps: int) -> tuple[float, float]:
         jax.block_until_ready(compiled(arrays, jax.random.fold_in(key, i + 1)))
         best = min(best, time.process_time() - t)
     n = scene.camera.width * scene.camera.height * spp
-    return best / n * 1e6, compile_s
+    return best / n * 1e6, compile_s, compile_cpu_s
 
 
 def mitsuba_cpu_us(mi, mscene, n_pixels: int, spp: int, reps: int) -> float:
@@ -97,12 +98,14 @@ def main(argv=None) -> int:
                 print(f"{name}: not exported exactly: {unsupported}", file=sys.stderr)
                 return 2
             mscene = mi.load_dict(d)
-        j_us, compile_s = jaxray_cpu_us(scene, args.spp, args.reps)
+        j_us, compile_s, compile_cpu_s = jaxray_cpu_us(scene, args.spp, args.reps)
         m_us = mitsuba_cpu_us(mi, mscene, args.res * args.res, args.spp, args.reps)
         row = {"scene": name, "res": args.res, "spp": args.spp, "max_depth": args.max_depth,
                "jaxray_cpu_us_per_sample": j_us, "mitsuba_cpu_us_per_sample": m_us,
-               "speed_ratio": m_us / j_us, "jaxray_compile_s": compile_s}
-        print(f"{name}: jaxray {j_us:.3f} us/sample (compile {compile_s:.1f} s), mitsuba "
+               "speed_ratio": m_us / j_us, "jaxray_compile_s": compile_s,
+               "jaxray_compile_cpu_s": compile_cpu_s}
+        print(f"{name}: jaxray {j_us:.3f} us/sample (compile {compile_s:.1f} s wall, "
+              f"{compile_cpu_s:.1f} s CPU), mitsuba "
               f"{m_us:.3f} us/sample, ratio jaxray/mitsuba speed {m_us / j_us:.3f}", flush=True)
         rows.append(row)
     write_json(args.out, {"rows": rows, "jax": jax.__version__, "mitsuba": mi.__version__,

@@ -27,8 +27,8 @@ def _lowbias32(x):
 def uniforms(
     key: PRNGKeyArray, index: Int[Array, " N"], stream, dims: int
 ) -> Float[Array, "N dims"]:
-    """(N, dims) float32 uniforms in [0, 1) for samples ``index`` of stream ``stream`` (an int or
-    traced int scalar, e.g. the bounce number)."""
+    """(N, dims) float32 uniforms in [0, 1) for samples ``index`` of stream ``stream`` (an int, a
+    traced int scalar, e.g. the bounce number, or one stream per sample, shape (N,))."""
     seed = jax.random.bits(key, (), jnp.uint32)
     s = jnp.asarray(stream).astype(jnp.uint32)
     base = _lowbias32(_lowbias32(index.astype(jnp.uint32) ^ seed) + s * jnp.uint32(_GOLDEN))

@@ -33,12 +33,13 @@ def debug_nans():
         jax.config.update("jax_debug_nans", prev)
 
 
-def _setup(max_depth: int, rr_depth: int):
+def _setup(max_depth: int, rr_depth: int, lanes: int | None = None):
     scene = jaxray.load_scene("cornell-box")
     scene = scene.replace(
         camera=dataclasses.replace(scene.camera, width=WIDTH, height=WIDTH),
         accel="brute",
-        integrator=dataclasses.replace(scene.integrator, max_depth=max_depth, rr_depth=rr_depth),
+        integrator=dataclasses.replace(scene.integrator, max_depth=max_depth, rr_depth=rr_depth,
+                                       params=(("lanes", lanes),)),
     )
     arrays, _ = scene_arrays(scene)  # outside debug_nans (see tests/stress/test_debug_nans.py)
     (table,) = arrays.bsdf_tables
@@ -55,10 +56,11 @@ def _setup(max_depth: int, rr_depth: int):
     return table.reflectance, mean_radiance
 
 
-@pytest.fixture(scope="module")
-def smooth_case():
-    """max_depth 5 with roulette from depth 5: no roulette decision before the last bounce."""
-    return _setup(max_depth=5, rr_depth=5)
+@pytest.fixture(scope="module", params=[None, 16], ids=["lanes-auto", "lanes-16"])
+def smooth_case(request):
+    """max_depth 5 with roulette from depth 5: no roulette decision before the last bounce. With
+    16 persistent lanes the 128 samples are traced 16 at a time (lanes refilled as paths end)."""
+    return _setup(max_depth=5, rr_depth=5, lanes=request.param)
 
 
 def test_gradient_is_finite_under_debug_nans(smooth_case):
@@ -82,10 +84,12 @@ def test_gradient_matches_central_finite_difference(smooth_case):
     np.testing.assert_allclose(grad, fd, rtol=0.02, atol=0.01 * np.abs(fd).max())
 
 
-def test_gradient_with_russian_roulette_is_finite_under_debug_nans():
+@pytest.mark.parametrize("lanes", [None, 16])
+def test_gradient_with_russian_roulette_is_finite_under_debug_nans(lanes):
     """Roulette from depth 2 (beta / q enters the gradient, many paths end early): still no NaN
-    anywhere in the backward pass."""
-    r0, f = _setup(max_depth=7, rr_depth=2)
+    anywhere in the backward pass, also when 16 persistent lanes take over the samples of paths
+    that ended (the gradient flows through the refills and the radiance scatter)."""
+    r0, f = _setup(max_depth=7, rr_depth=2, lanes=lanes)
     with debug_nans():
         grad = np.asarray(jax.jit(jax.grad(lambda r: f(r)[0]))(r0))
     assert np.all(np.isfinite(grad)) and np.all(grad[:4] > 0)

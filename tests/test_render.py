@@ -70,3 +70,35 @@ def test_image_independent_of_device_count():
     two = jaxray.render(scene, spp=4, num_devices=2, progress=False)
     assert one.stats["devices"] == 1 and two.stats["devices"] == 2
     np.testing.assert_allclose(one.image, two.image, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("accel", ["brute", "bvh"])
+def test_image_independent_of_lane_pool(accel):
+    """Path regeneration: a lane whose path ended takes the next sample. Counter-based random
+    numbers per (sample, segment) make the image independent of the pool size, so a pool of 7
+    lanes (thousands of refills, at every depth; roulette from depth 2 ends paths early) gives
+    the image of every sample in flight at once."""
+    scene = jaxray.load_scene("cornell-box")
+    scene = scene.replace(
+        camera=dataclasses.replace(scene.camera, width=12, height=10),
+        accel=accel,
+        integrator=dataclasses.replace(scene.integrator, max_depth=6, rr_depth=2),
+    )
+
+    def image(lanes):
+        s = scene.replace(integrator=dataclasses.replace(scene.integrator,
+                                                         params=(("lanes", lanes),)))
+        return jaxray.render(s, spp=4, spp_per_pass=4, num_devices=1, progress=False).image
+
+    full = image(12 * 10 * 4)
+    assert np.isfinite(full).all() and full.mean() > 0
+    np.testing.assert_allclose(image(7), full, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(image(None), full, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("lanes", [0, -3, 2.5, True])
+def test_lane_pool_size_is_checked(lanes):
+    from jaxray.integrators.path import PathIntegrator
+
+    with pytest.raises(ValueError, match="lanes"):
+        PathIntegrator(lanes=lanes)

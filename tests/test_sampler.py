@@ -52,3 +52,15 @@ def test_reproducible_and_split_independent(u):
     np.testing.assert_array_equal(again, u)
     part = np.asarray(uniforms(jax.random.key(3), idx[1000:1010], 2, 6))
     np.testing.assert_array_equal(part, u[1000:1010])
+
+
+def test_per_sample_streams(u):
+    """One stream per sample (lanes of a persistent-lane loop at different depths) gives each
+    sample the numbers of its own stream."""
+    idx = jnp.arange(N, dtype=jnp.int32)
+    streams = (jnp.arange(N) % 3 + 1).astype(jnp.int32)
+    mixed = np.asarray(uniforms(jax.random.key(3), idx, streams, 6))
+    for s in (1, 2, 3):
+        rows = np.asarray(streams) == s
+        want = u if s == 2 else np.asarray(uniforms(jax.random.key(3), idx, s, 6))
+        np.testing.assert_array_equal(mixed[rows], want[rows])

@@ -7,12 +7,19 @@ of the refractions' relative IORs), BSDF and emitter sampling are combined with 
 heuristic, one-sided area emitters radiate on the front of their faces. Delta lobes get no
 next-event estimation (their ``eval`` is zero, so no shadow ray is traced for them).
 
-The integrator is a wavefront loop: all paths of a batch advance one bounce per iteration, and each
-bounce makes one batched closest-hit query and one batched shadow query. Paths that ended are passed
-to traversal as inactive, so they cost no traversal work.
+The integrator is a wavefront loop over a pool of persistent lanes (path regeneration, Novak et al.
+2010; Laine et al. 2013): every iteration advances each lane's path by one segment with one batched
+closest-hit and one batched shadow query, and a lane whose path ended (escaped, absorbed, rouletted
+or at ``max_depth``) writes its sample's radiance and takes the next sample of the batch, so no lane
+shades a path that has left the scene while samples are queued. Random numbers are counter-based
+per (sample, segment), so the image does not depend on the pool size or the schedule. Lanes without
+a path are passed to traversal as inactive, so they cost no traversal work.
 """
 
 from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -20,7 +27,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
-from ..accel import intersect, occluded
+from ..accel import BruteForce, intersect, occluded
 from ..camera.generate import generate_ray
 from ..geometry.frame import (
     SHADOW_EPSILON,
@@ -33,6 +40,10 @@ from ..geometry.frame import (
 from ..geometry.sampling import square_to_triangle
 from ..sampler import uniforms
 from ..scene.arrays import SceneArrays
+
+#: Persistent lanes with the brute-force accel (measured on the Cornell box, one core, 256^2 x 2
+#: spp: 1.2x the samples/s of all samples in flight; 2048..16384 within noise).
+BRUTE_LANES = 4096
 
 #: Uniform numbers one bounce consumes: light pick, 2 light position, 3 BSDF (direction and lobe),
 #: roulette.
@@ -65,10 +76,18 @@ def _dispatch(kind, tables, method, *args):
 class PathIntegrator(eqx.Module):
     max_depth: int = eqx.field(static=True, default=6)
     rr_depth: int = eqx.field(static=True, default=5)
+    #: Persistent lanes (paths in flight; a lane whose path ended takes the next sample). None:
+    #: ``BRUTE_LANES`` with the brute-force accel, else every sample of the batch at once (the
+    #: trees' traversal keeps its own lane pool, whose drain per query dominates small batches).
+    lanes: int | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.max_depth < 1:
             raise ValueError(f"max_depth is {self.max_depth}; expected >= 1")
+        if self.lanes is not None and (
+            not isinstance(self.lanes, int) or isinstance(self.lanes, bool) or self.lanes < 1
+        ):
+            raise ValueError(f"lanes is {self.lanes!r}; expected an integer >= 1 or None")
 
     def radiance(
         self, scene: SceneArrays, key: PRNGKeyArray, sample_index: Int[Array, " N"], spp: int
@@ -154,97 +173,134 @@ def _sample_light(scene: SceneArrays, p, u):
     return pick_(wa, wp), pick_(la, lp)[0], pick_(pa, pp), pick_(oa, op), pick_(ya, yp)
 
 
+class _Lanes(NamedTuple):
+    """Per-lane path state of the persistent-lane loop."""
+
+    pos: Int[Array, " L"]  # queue position of the lane's sample; n once the queue is empty
+    depth: Int[Array, " L"]  # segments traced so far
+    o: Float[Array, "L 3"]
+    d: Float[Array, "L 3"]
+    tmax: Float[Array, " L"]
+    beta: Float[Array, "L 3"]
+    radiance: Float[Array, "L 3"]
+    prev_pdf: Float[Array, " L"]  # solid-angle pdf of the BSDF sample that made the ray
+    prev_delta: Bool[Array, " L"]
+    eta: Float[Array, " L"]
+
+
+def _pool_size(integrator: PathIntegrator, scene: SceneArrays, n: int) -> int:
+    if integrator.lanes is not None:
+        return min(integrator.lanes, n)
+    if isinstance(scene.accel, BruteForce):
+        return min(BRUTE_LANES, n)
+    return n
+
+
 def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, spp):
     n = sample_index.shape[0]
-    o, d, tmax = _camera_rays(scene, key, sample_index, spp)
-    dtype = o.dtype
+    if n == 0:
+        return jnp.zeros((0, 3), scene.tri_p.dtype), jnp.zeros((0,), bool)
     max_depth, rr_depth = integrator.max_depth, integrator.rr_depth
+    L = _pool_size(integrator, scene, n)
+    # Every iteration advances each lane holding a path by one segment, and a lane whose path
+    # ended takes the next queued sample at once: while samples are queued all L lanes work, so
+    # there are at most n * max_depth / L such iterations, then at most max_depth drain the pool.
+    n_iter = -(-n * max_depth // L) + max_depth
+    dtype = scene.tri_p.dtype
 
-    def emitted(k, state):
-        """Closest hits of the state's rays and the emission they reach, MIS-weighted against
-        next-event estimation: (primitive, hit mask, point, normal, wo, radiance)."""
-        o, d, tmax, beta, radiance, active, prev_pdf, prev_delta, _ = state
-        hits = intersect(scene.accel, o, d, tmax, active=active)
-        hit = active & (hits.prim >= 0)
+    def fresh(pos):
+        """Lanes starting the samples at queue positions ``pos``."""
+        o, d, tmax = _camera_rays(scene, key, sample_index[jnp.minimum(pos, n - 1)], spp)
+        zero = jnp.zeros((L,), dtype)
+        return _Lanes(pos, jnp.zeros((L,), jnp.int32), o, d, tmax, jnp.ones((L, 3), dtype),
+                      jnp.zeros((L, 3), dtype), zero, jnp.zeros((L,), bool), zero + 1)
+
+    def step(carry):
+        st, queued, out = carry
+        live = st.pos < n
+        hits = intersect(scene.accel, st.o, st.d, st.tmax, active=live)
+        hit = live & (hits.prim >= 0)
         prim = jnp.maximum(hits.prim, 0)
         v = scene.tri_p[prim]
         ng = scene.tri_n[prim]
         uv = hits.uv
         p = v[:, 0] + uv[:, :1] * (v[:, 1] - v[:, 0]) + uv[:, 1:] * (v[:, 2] - v[:, 0])
-        # Lanes that missed or ended keep whatever direction they had (possibly NaN from a
+        # Lanes that missed or hold no path keep whatever direction they had (possibly NaN from a
         # failed sample); their results are discarded, but the backward pass multiplies a zero
         # cotangent by them, so they see the surface's normal instead (the double-where pattern).
-        wo = jnp.where(hit[:, None], -d, ng)
+        wo = jnp.where(hit[:, None], -st.d, ng)
         cos_o = jnp.sum(ng * wo, axis=-1)
+
+        # Emission reached by BSDF sampling, MIS-weighted against next-event estimation.
         t = jnp.where(hit, hits.t, 0.0)
         le = jnp.where((cos_o > 0)[:, None], scene.tri_emission[prim], 0.0)
         pdf_em = scene.tri_light_pmf[prim] * t * t / jnp.maximum(
             jnp.abs(cos_o) * scene.tri_area[prim], 1e-30
         )
-        w_em = jnp.where((k == 0) | prev_delta, 1.0, _mis(prev_pdf, pdf_em))
-        radiance = radiance + jnp.where(hit[:, None], beta * le * w_em[:, None], 0.0)
-        return prim, hit, p, ng, wo, radiance
+        w_em = jnp.where((st.depth == 0) | st.prev_delta, 1.0, _mis(st.prev_pdf, pdf_em))
+        radiance = st.radiance + jnp.where(hit[:, None], st.beta * le * w_em[:, None], 0.0)
+        depth = st.depth + 1
+        more = hit & (depth < max_depth)
 
-    def bounce(k, state):
-        """Segment ``k + 1`` of every path, ``k + 2 <= max_depth``: its emission, next-event
-        estimation at its end and the next direction."""
-        beta, eta = state[3], state[8]
-        prim, hit, p, ng, wo, radiance = emitted(k, state)
-
+        # Next-event estimation and the next direction (stream = segment number: the sample's
+        # numbers do not depend on which lane or iteration traces it).
+        s = sample_index[jnp.minimum(st.pos, n - 1)]
+        u = uniforms(key, s, depth, _DIMS_PER_BOUNCE)
         mat = scene.tri_material[prim]
-        u = uniforms(key, sample_index, k + 1, _DIMS_PER_BOUNCE)
-
-        def shade(p, ng, wo, mat, u):
-            s, tt = coordinate_system(ng)
-            kind, tables = _bsdf(scene, mat)
-            wo_l = to_local(wo, s, tt, ng)
-            # Next-event estimation.
-            wl, li, pdf_l, ok_l, target = _sample_light(scene, p, u[0:3])
-            dl = normalize(wl)
-            dl_l = to_local(dl, s, tt, ng)
-            f = _dispatch(kind, tables, "eval", wo_l, dl_l)
-            pdf_b = _dispatch(kind, tables, "pdf", wo_l, dl_l)
-            w_l = jnp.where(pdf_l > 0, _mis(pdf_l, pdf_b), 1.0)
-            contrib = f * li * w_l
-            so = offset_origin(p, ng, dl)
-            ok_l = ok_l & jnp.any(contrib > 0)
-            # BSDF sampling.
-            bs = _dispatch(kind, tables, "sample", wo_l, u[3:6])
-            wi = to_world(bs.wi, s, tt, ng)
-            no = offset_origin(p, ng, wi)
-            return contrib, so, target - so, ok_l, bs, wi, no
-
-        contrib, so, sd, ok_l, bs, wi, no = jax.vmap(shade)(p, ng, wo, mat, u)
-        nee = hit & ok_l
+        contrib, so, sd, ok_l, bs, wi, no = jax.vmap(partial(_shade, scene))(p, ng, wo, mat, u)
+        nee = more & ok_l
         blocked = occluded(
-            scene.accel, so, sd, jnp.full((n,), 1.0 - SHADOW_EPSILON, dtype), active=nee
+            scene.accel, so, sd, jnp.full((L,), 1.0 - SHADOW_EPSILON, dtype), active=nee
         )
-        radiance = radiance + jnp.where((nee & ~blocked)[:, None], beta * contrib, 0.0)
-
-        beta = beta * bs.weight
-        eta = eta * bs.eta
-        depth = k + 1
+        radiance = radiance + jnp.where((nee & ~blocked)[:, None], st.beta * contrib, 0.0)
+        beta = st.beta * bs.weight
+        eta = st.eta * bs.eta
         q = jnp.minimum(jnp.max(beta, axis=-1) * eta * eta, 0.95)
         roulette = depth >= rr_depth
-        beta = jnp.where(roulette, beta / jnp.where(q > 0, q, 1.0)[:, None], beta)
+        beta = jnp.where(roulette[:, None], beta / jnp.where(q > 0, q, 1.0)[:, None], beta)
         survive = ~roulette | (u[:, 6] < q)
-        active = hit & (bs.pdf > 0) & survive & jnp.any(beta > 0, axis=-1)
-        tmax = jnp.full((n,), jnp.inf, dtype)
-        return no, wi, tmax, beta, radiance, active, bs.pdf, bs.delta, eta
+        cont = more & (bs.pdf > 0) & survive & jnp.any(beta > 0, axis=-1)
 
-    state = (
-        o,
-        d,
-        tmax,
-        jnp.ones((n, 3), dtype),
-        jnp.zeros((n, 3), dtype),
-        jnp.ones((n,), bool),
-        jnp.zeros((n,), dtype),
-        jnp.zeros((n,), bool),
-        jnp.ones((n,), dtype),
-    )
-    # The last segment only collects emission: no light sample or direction is drawn for it.
-    state = lax.fori_loop(0, max_depth - 1, bounce, state)
-    radiance = emitted(max_depth - 1, state)[-1]
+        # Finished paths leave their radiance; their lanes take the next queued samples.
+        done = live & ~cont
+        out = out.at[jnp.where(done, st.pos, n)].set(radiance, mode="drop")
+        rank = jnp.cumsum(done, dtype=jnp.int32) - 1
+        new = fresh(jnp.minimum(queued + rank, n))
+        old = _Lanes(st.pos, depth, no, wi, jnp.full((L,), jnp.inf, dtype), beta, radiance,
+                     bs.pdf, bs.delta, eta)
+        st = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(done.reshape((L,) + (1,) * (a.ndim - 1)), a, b), new, old
+        )
+        return st, queued + jnp.sum(done, dtype=jnp.int32), out
+
+    def body(_, carry):
+        # a static trip count (reverse-mode differentiable); iterations after the last path
+        # ended are skipped
+        return lax.cond(jnp.any(carry[0].pos < n), step, lambda c: c, carry)
+
+    init = (fresh(jnp.arange(L, dtype=jnp.int32)), jnp.int32(L), jnp.zeros((n, 3), dtype))
+    radiance = lax.fori_loop(0, n_iter, body, init)[2]
     finite = jnp.all(jnp.isfinite(radiance), axis=-1)
     return jnp.where(finite[:, None], radiance, 0.0), ~finite
+
+
+def _shade(scene, p, ng, wo, mat, u):
+    """Next-event estimation and BSDF sampling at one surface point: (NEE contribution, shadow
+    ray origin and segment, whether it is worth tracing, BSDF sample, its world direction, the
+    continuation ray's origin)."""
+    s, tt = coordinate_system(ng)
+    kind, tables = _bsdf(scene, mat)
+    wo_l = to_local(wo, s, tt, ng)
+    wl, li, pdf_l, ok_l, target = _sample_light(scene, p, u[0:3])
+    dl = normalize(wl)
+    dl_l = to_local(dl, s, tt, ng)
+    f = _dispatch(kind, tables, "eval", wo_l, dl_l)
+    pdf_b = _dispatch(kind, tables, "pdf", wo_l, dl_l)
+    w_l = jnp.where(pdf_l > 0, _mis(pdf_l, pdf_b), 1.0)
+    contrib = f * li * w_l
+    so = offset_origin(p, ng, dl)
+    ok_l = ok_l & jnp.any(contrib > 0)
+    bs = _dispatch(kind, tables, "sample", wo_l, u[3:6])
+    wi = to_world(bs.wi, s, tt, ng)
+    no = offset_origin(p, ng, wi)
+    return contrib, so, target - so, ok_l, bs, wi, no
