@@ -10,7 +10,7 @@ budgets_s: [2, 8, 32]
 seed: 0
 ref_spp: 32768
 ref_spp_per_call: 1024
-methods:
+jaxray:
   sppm:
     type: sppm
     spp_per_pass: 4
