@@ -17,6 +17,8 @@ false-colour difference images) under ``--out``.
 The pbrt-v3 caustic-glass scene (``data:caustics/pbrt-v3_caustic-glass``) is lit by a spot light
 and an environment, which jaxray does not have; ``time.scene`` takes any scene file, and the
 default is the built-in-format glass-sphere caustic (``configs/scenes/caustic-sphere.yaml``).
+The equal-CPU-time study on the caustic-glass scene (described in YAML with an area light,
+``configs/scenes/caustic-glass.yaml``) is ``experiments/caustic_time.py``.
 Timings are wall-clock on the current machine: compare ratios measured in one run.
 
     python experiments/photons.py --config configs/experiments/photons.yaml --out results/photons
