@@ -484,7 +484,9 @@ def plot(path, rows, kern):
 
     imgs, ref, m = (kern[0], kern[1], kern[2]) if kern else ({}, None, None)
     names = list(imgs)
-    fig, ax = plt.subplots(3, len(names) + 1, figsize=(2.2 * (len(names) + 1), 7), squeeze=False)
+    shape = (3, len(names) + 1) if names else (1, 1)
+    fig, ax = plt.subplots(*shape, figsize=(2.2 * shape[1] + 2 * (not names), 7 / (3 - 2 * (
+        not names))), squeeze=False)
     if rows:
         n = [r["photons"] for r in rows]
         for fam in rows[0]["heuristics_best"]:
@@ -498,10 +500,10 @@ def plot(path, rows, kern):
         ax[0, 0].legend(fontsize=5)
     for a in ax[0, 1:]:
         a.axis("off")
-    if ref is not None:
+    if names:
         ax[1, 0].imshow(linear_to_srgb(ref))
         ax[1, 0].set_title("reference", fontsize=8)
-    ax[2, 0].axis("off")
+        ax[2, 0].axis("off")
     for i, name in enumerate(names):
         ax[1, i + 1].imshow(linear_to_srgb(imgs[name]))
         ax[1, i + 1].set_title(name, fontsize=7)
