@@ -104,9 +104,10 @@ class PathIntegrator(eqx.Module):
 def _camera_rays(scene: SceneArrays, key, sample_index, spp):
     cam = scene.camera
     pixel = sample_index // spp
-    px = (pixel % cam.width).astype(jnp.float32)
-    py = (pixel // cam.width).astype(jnp.float32)
-    u = uniforms(key, sample_index, 0, 2)
+    dtype = cam.to_world.dtype
+    px = (pixel % cam.width).astype(dtype)
+    py = (pixel // cam.width).astype(dtype)
+    u = uniforms(key, sample_index, 0, 2).astype(dtype)
     film = jnp.stack([px, py], axis=-1) + u
     return jax.vmap(lambda f: generate_ray(cam, f))(film)
 
@@ -245,7 +246,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         # Next-event estimation and the next direction (stream = segment number: the sample's
         # numbers do not depend on which lane or iteration traces it).
         s = sample_index[jnp.minimum(st.pos, n - 1)]
-        u = uniforms(key, s, depth, _DIMS_PER_BOUNCE)
+        u = uniforms(key, s, depth, _DIMS_PER_BOUNCE).astype(dtype)  # float32 numbers in any dtype
         mat = scene.tri_material[prim]
         contrib, so, sd, ok_l, bs, wi, no = jax.vmap(partial(_shade, scene))(p, ng, wo, mat, u)
         nee = more & ok_l

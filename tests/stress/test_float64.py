@@ -25,21 +25,9 @@ def test_float64_bvh_traversal_runs():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason=(
-        "BUG jaxray/integrators/path.py since 5d393f9: jaxray.sampler.uniforms returns float32 "
-        "in a float64 render, so the bounce loop's float64 carry (prev_pdf) comes back float32 "
-        "(TypeError: scan carry types differ); measured: casting the per-bounce uniforms to the "
-        "scene dtype (path.py _trace) fixes it, and the float64 Cornell box is then sample-exact "
-        "against float32 (rel. MSE 1.7e-14; seed-to-seed noise 0.13)"
-    ),
-)
 def test_float64_render_close_to_float32():
-    """Cornell box 16x16 in float64 vs float32. Under x64 ``jax.random.uniform`` draws different
-    (float64) numbers for the same key, so images differ by Monte Carlo noise: compare with the
-    float32 seed-to-seed difference instead of sample by sample."""
+    """Cornell box 16x16 in float64 vs float32: the same (float32) random numbers drive both, so
+    the images agree sample by sample up to rounding, far below the seed-to-seed noise."""
     from . import RENDERER, cornell, float64_render, rel_mse
 
     scene = cornell()
@@ -47,7 +35,7 @@ def test_float64_render_close_to_float32():
     img32b, _ = RENDERER.render(scene, spp=8, seed=1)
     img64, bad = float64_render(scene, spp=8)
     assert bad == 0 and np.all(np.isfinite(img64))
-    assert rel_mse(img64, img32) < 3 * rel_mse(img32b, img32)
+    assert rel_mse(img64, img32) < 1e-6 * rel_mse(img32b, img32)
 
 
 def test_float64_brute_force_oracle_runs():
