@@ -7,9 +7,9 @@ fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
    (``leaf_lanes``, default lanes/8; measured: only ~5-15% of lanes are at a leaf in a step) and test
    their ``leaf_size`` triangles (unrolled, watertight); then they pop their stack. Lanes beyond
    ``K`` keep their leaf for the next step.
-2. **refill**: finished lanes write their result (scatter by ray id) and up to ``K`` of them take
-   the next rays from the queue (prefix sum). The queue holds only the active rays (stable O(R)
-   compaction), so inactive rays cost no traversal work.
+2. **refill**: finished lanes write their result (one row scatter by ray id) and up to ``2K`` of
+   them take the next rays from the queue (prefix sum). The queue holds only the active rays
+   (stable O(R) compaction), so inactive rays cost no traversal work.
 3. **node phase** (``node_steps`` times, default 2): lanes at an inner node gather its 64-byte row
    (both children's boxes + refs), test both boxes; both hit -> go near, push far; one -> go there;
    none -> pop.
@@ -107,9 +107,7 @@ class _State(NamedTuple):
     lanes: _Lanes
     head: jax.Array  # () next queue position
     iters: jax.Array  # () loop iterations so far
-    out_t: jax.Array
-    out_prim: jax.Array
-    out_uv: jax.Array
+    out: jax.Array  # (R,) bool (any hit) or (R, 3) int: t (bit-cast), prim, leaf-order row
 
 
 def _prepare(bvh, origins, directions, tmax, active):
@@ -166,6 +164,10 @@ def traverse(
         return Hits(jnp.zeros((0,), dt), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
     P = int(min(bvh.lanes, R))
     K = int(min(P, bvh.leaf_lanes or max(1, P // 8)))
+    # refill slots: twice the leaf slots. Rays finish at ~K per step, so K refill slots left
+    # ~35% of the lanes idle (measured, incoherent rays); 2K: +12% (incoherent) and +20%
+    # (shadow) rays/s, 4K: slower again (one thread, CPU time, same run)
+    KR = int(min(P, 2 * K))
     lane_ix = jnp.arange(P)
     leaf_mask = (1 << bvh.leaf_bits) - 1
     nodes, tris = bvh.nodes, bvh.tris
@@ -259,28 +261,31 @@ def traverse(
         write = fin & (ln.rid >= 0)
         widx = jnp.where(write, ln.rid, R)
         if any_hit:
-            out_t = st.out_t.at[widx].set(ln.prim == 0, mode="drop")
-            out_prim, out_uv = st.out_prim, st.out_uv
-        else:
+            out = st.out.at[widx].set(ln.prim == 0, mode="drop")
+        else:  # one row scatter (t bit-cast, prim, row): a scatter costs per index, not per value
             hit = ln.prim != BIG
-            out_t = st.out_t.at[widx].set(jnp.where(hit, ln.tbest, jnp.inf), mode="drop")
-            out_prim = st.out_prim.at[widx].set(
-                jnp.where(hit, ln.prim, -1).astype(jnp.int32), mode="drop"
+            res = jnp.stack(
+                [
+                    lax.bitcast_convert_type(jnp.where(hit, ln.tbest, jnp.inf), idt),
+                    jnp.where(hit, ln.prim, -1).astype(idt),
+                    ln.row,
+                ],
+                -1,
             )
-            out_uv = st.out_uv.at[widx].set(ln.row, mode="drop")
-        # new rays for at most K finished lanes per step (compacted: the gathers and ray setup
-        # run on K slots, not on every lane); the others stay idle until the next step
+            out = st.out.at[widx].set(res, mode="drop")
+        # new rays for at most KR finished lanes per step (compacted: the gathers and ray setup
+        # run on KR slots, not on every lane); the others stay idle until the next step
         rank = jnp.cumsum(fin, dtype=jnp.int32) - 1
-        n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - st.head), 0, K)
+        n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - st.head), 0, KR)
         take = fin & (rank < n_take)
         slot_lane = (
-            jnp.zeros((K,), jnp.int32)
-            .at[jnp.where(take, rank, K)]
+            jnp.zeros((KR,), jnp.int32)
+            .at[jnp.where(take, rank, KR)]
             .set(lane_ix.astype(jnp.int32), mode="drop")
         )
-        live = jnp.arange(K) < n_take
+        live = jnp.arange(KR) < n_take
         idx = jnp.where(live, slot_lane, P)
-        rid_s = perm.at[jnp.clip(st.head + jnp.arange(K), 0, R - 1)].get(mode="promise_in_bounds")
+        rid_s = perm.at[jnp.clip(st.head + jnp.arange(KR), 0, R - 1)].get(mode="promise_in_bounds")
         o = o_all.at[rid_s].get(mode="promise_in_bounds")
         d = d_all.at[rid_s].get(mode="promise_in_bounds")
         tm = tm_all.at[rid_s].get(mode="promise_in_bounds")
@@ -291,8 +296,8 @@ def traverse(
         extra = ln.extra if lane_extras is None else jax.tree.map(put, ln.extra, lane_extras(o, d))
         ln = _Lanes(
             rid=put(jnp.where(fin, -1, ln.rid), rid_s),
-            cur=put(ln.cur, jnp.zeros((K,), idt)),
-            sp=put(ln.sp, jnp.zeros((K,), jnp.int32)),
+            cur=put(ln.cur, jnp.zeros((KR,), idt)),
+            sp=put(ln.sp, jnp.zeros((KR,), jnp.int32)),
             stack=ln.stack,
             o=put3(ln.o, o),
             inv_d=put3(ln.inv_d, sl.inv_d),
@@ -300,11 +305,11 @@ def traverse(
             s=put3(ln.s, fr.s),
             tmax=put(ln.tmax, tm),
             tbest=put(ln.tbest, tm),
-            prim=put(ln.prim, jnp.full((K,), BIG, idt)),
+            prim=put(ln.prim, jnp.full((KR,), BIG, idt)),
             row=ln.row,
             extra=extra,
         )
-        return _State(ln, st.head + n_take, st.iters, out_t, out_prim, out_uv)
+        return _State(ln, st.head + n_take, st.iters, out)
 
     W = getattr(bvh, "width", 2)
     if node_phase is None:
@@ -346,11 +351,16 @@ def traverse(
         shapes = jax.eval_shape(lane_extras, jnp.zeros((P, 3), dt), jnp.ones((P, 3), dt))
         lanes0 = lanes0._replace(extra=jax.tree.map(lambda a: jnp.ones(a.shape, a.dtype), shapes))
     if any_hit:
-        out0 = (jnp.zeros((R,), bool), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 2), dt))
+        out0 = jnp.zeros((R,), bool)
+    else:  # a miss, which inactive rays keep (t = inf bit-cast, prim -1, row 0)
+        miss = jnp.stack([lax.bitcast_convert_type(jnp.array(jnp.inf, dt), idt), idt(-1), idt(0)])
+        out0 = jnp.broadcast_to(miss, (R, 3))
+    st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), jnp.int32(0), out0))
+    if any_hit:
+        out = st.out
     else:
-        out0 = (jnp.full((R,), jnp.inf, dt), jnp.full((R,), -1, jnp.int32), jnp.zeros((R,), idt))
-    st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), jnp.int32(0), *out0))
-    out = st.out_t if any_hit else _finish(tris, o_all, d_all, st.out_t, st.out_prim, st.out_uv)
+        t = lax.bitcast_convert_type(st.out[:, 0], dt)
+        out = _finish(tris, o_all, d_all, t, st.out[:, 1].astype(jnp.int32), st.out[:, 2])
     return (out, st.iters) if with_count else out
 
 
