@@ -120,8 +120,9 @@ def test_cache_agrees_with_direct_gathers(box):
         assert img_c[m].mean() == pytest.approx(img_d[m].mean(), rel=0.10), stats
         assert mse_c <= 1.3 * mse_d, stats
     print(json.dumps(stats))
-    # a point on the back of a lit wall finds no voxel: no leak through it
-    x = jnp.asarray([[278.0, 273.0, 559.2]])
+    # a point on the back of a lit wall finds no voxel: no leak through it (photon positions are
+    # in the arrays' rebased frame: world = array position + origin)
+    x = jnp.asarray([[278.0, 273.0, 559.2]]) - box["arrays"]["train"].origin
     E_front, lvl_front = lookup(cache, x, jnp.asarray([[0.0, 0.0, -1.0]]))
     E_back, lvl_back = lookup(cache, x, jnp.asarray([[0.0, 0.0, 1.0]]))
     assert float(E_front.sum()) > 0 and int(lvl_front[0]) == 0
