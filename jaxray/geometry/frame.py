@@ -52,11 +52,20 @@ def to_world(v, s, t, n):
     return v[0] * s + v[1] * t + v[2] * n
 
 
-def offset_origin(p: Float[Array, "3"], n: Float[Array, "3"], d: Float[Array, "3"]):
+def offset_origin(
+    p: Float[Array, "3"], n: Float[Array, "3"], d: Float[Array, "3"], extent=None
+):
     """Move ``p`` off its surface (geometric normal ``n``, any length) to the side ``d`` points
     to, by integer-ULP offsetting (see :data:`OFFSET_ULPS`). Branch-free; exact bit arithmetic on
     the float's integer representation (monotone for floats of one sign), so the result is the
-    ``k``-th representable float away from ``p_i`` in the direction ``n_i`` points to."""
+    ``k``-th representable float away from ``p_i`` in the direction ``n_i`` points to.
+
+    ``extent`` (optional): the largest coordinate of the hit triangle's vertices relative to
+    ``p``. The error of a point interpolated on a triangle, and of the next triangle test's
+    distance to it, scales with the vertices' magnitudes, not with ``|p|`` (pbrt-v4 bounds it by
+    ``|b0 p0| + |b1 p1| + |b2 p2|``): on a triangle much larger than ``|p|`` (a big quad near the
+    rebased origin) a spawned ray could re-hit its own face at t ~ 1e-6. With ``extent`` the point
+    moves at least ``OFFSET_ULPS`` float spacings of ``extent`` along the normal."""
     dt = p.dtype
     it = jnp.int64 if dt == jnp.float64 else jnp.int32
     # float64 points carry 2^-29 of float32's relative error: same offset in ulps, finer floor
@@ -66,4 +75,9 @@ def offset_origin(p: Float[Array, "3"], n: Float[Array, "3"], d: Float[Array, "3
     k = (OFFSET_ULPS * nn).astype(it)  # truncation toward 0, as in the reference code
     bits = lax.bitcast_convert_type(p, it)
     moved = lax.bitcast_convert_type(bits + jnp.where(p < 0, -k, k), dt)
-    return jnp.where(jnp.abs(p) < OFFSET_ORIGIN, p + floor * nn, moved)
+    q = jnp.where(jnp.abs(p) < OFFSET_ORIGIN, p + floor * nn, moved)
+    if extent is None:
+        return q
+    need = OFFSET_ULPS * float(np.finfo(dt).eps) * extent  # along the normal
+    have = jnp.dot(q - p, nn)
+    return q + jnp.maximum(need - have, 0.0) * nn

@@ -164,7 +164,11 @@ def _sample_light(scene: SceneArrays, p, u):
         dist2 = jnp.sum(wi * wi)
         ok = (dist2 > 0) & (pick > 0)
         li = scene.point_intensity[j] / jnp.maximum(dist2 * pick, 1e-30)
-        outs.append((wi, jnp.where(ok, li, 0.0)[None], jnp.zeros_like(pick), ok, y))
+        # A point light is no surface: the shadow ray ends at the light itself (the target lies
+        # past it so that the 1 - SHADOW_EPSILON shortening lands on it). Ending it short by
+        # SHADOW_EPSILON of a long segment would leave room for an occluder around the light.
+        beyond = p + wi / (1.0 - SHADOW_EPSILON)
+        outs.append((wi, jnp.where(ok, li, 0.0)[None], jnp.zeros_like(pick), ok, beyond))
     if len(outs) == 1:
         wi, li, pdf, ok, y = outs[0]
         return wi, li[0], pdf, ok, y
@@ -248,7 +252,10 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         s = sample_index[jnp.minimum(st.pos, n - 1)]
         u = uniforms(key, s, depth, _DIMS_PER_BOUNCE).astype(dtype)  # float32 numbers in any dtype
         mat = scene.tri_material[prim]
-        contrib, so, sd, ok_l, bs, wi, no = jax.vmap(partial(_shade, scene))(p, ng, wo, mat, u)
+        extent = jnp.max(jnp.abs(v - p[:, None, :]), axis=(1, 2))
+        contrib, so, sd, ok_l, bs, wi, no = jax.vmap(partial(_shade, scene))(
+            p, ng, wo, mat, u, extent
+        )
         nee = more & ok_l
         blocked = occluded(
             scene.accel, so, sd, jnp.full((L,), 1.0 - SHADOW_EPSILON, dtype), active=nee
@@ -285,7 +292,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
     return jnp.where(finite[:, None], radiance, 0.0), ~finite
 
 
-def _shade(scene, p, ng, wo, mat, u):
+def _shade(scene, p, ng, wo, mat, u, extent):
     """Next-event estimation and BSDF sampling at one surface point: (NEE contribution, shadow
     ray origin and segment, whether it is worth tracing, BSDF sample, its world direction, the
     continuation ray's origin)."""
@@ -299,9 +306,9 @@ def _shade(scene, p, ng, wo, mat, u):
     pdf_b = _dispatch(kind, tables, "pdf", wo_l, dl_l)
     w_l = jnp.where(pdf_l > 0, _mis(pdf_l, pdf_b), 1.0)
     contrib = f * li * w_l
-    so = offset_origin(p, ng, dl)
+    so = offset_origin(p, ng, dl, extent)
     ok_l = ok_l & jnp.any(contrib > 0)
     bs = _dispatch(kind, tables, "sample", wo_l, u[3:6])
     wi = to_world(bs.wi, s, tt, ng)
-    no = offset_origin(p, ng, wi)
+    no = offset_origin(p, ng, wi, extent)
     return contrib, so, target - so, ok_l, bs, wi, no

@@ -122,25 +122,27 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
         slot = jnp.repeat(jnp.arange(width) + width, n)  # heap numbering: unique per level
         u = _uniforms(key, sample_rep, slot, _DIMS)
 
-        def shade(p, ng, wo, mat, u):
+        extent = jnp.max(jnp.abs(v - p[:, None, :]), axis=(1, 2))
+
+        def shade(p, ng, wo, mat, u, extent):
             s, t = coordinate_system(ng)
             kind, tables = _bsdf(scene, mat)
             wo_l = to_local(wo, s, t, ng)
             wl, li, _, ok, y = _sample_light(scene, p, u)
             wi_l = to_local(normalize(wl), s, t, ng)
             f = _dispatch(kind, tables, "eval", wo_l, wi_l)
-            so = offset_origin(p, ng, wl)
+            so = offset_origin(p, ng, wl, extent)
             children = []
             for uc, want_refl in ((u_refl, True), (u_refr, False)):
                 bs = _dispatch(kind, tables, "sample", wo_l, uc)
                 same_side = bs.wi[2] * wo_l[2] > 0
                 keep = (bs.pdf > 0) & (same_side == want_refl)
                 wi = to_world(bs.wi, s, t, ng)
-                children.append((offset_origin(p, ng, wi), wi, jnp.where(keep, bs.pdf, 0.0)
+                children.append((offset_origin(p, ng, wi, extent), wi, jnp.where(keep, bs.pdf, 0.0)
                                  * bs.weight, keep))
             return f * li, ok, so, y - so, children
 
-        direct, ok, so, sd, children = jax.vmap(shade)(p, ng, wo, mat, u)
+        direct, ok, so, sd, children = jax.vmap(shade)(p, ng, wo, mat, u, extent)
         nee = hit & ~delta & ok & jnp.any(direct > 0, axis=-1)
         blocked = occluded(
             scene.accel, so, sd, jnp.full((m,), 1.0 - SHADOW_EPSILON, dtype), active=nee

@@ -167,16 +167,8 @@ def test_far_apart_box_rebased_on_the_bounds_at_1e6():
     assert m["ok"], m
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "BUG jaxray/integrators/path.py (no rebasing fixes it): shadow rays to a point light end "
-        "at 1 - SHADOW_EPSILON (8.9e-4) of the segment, so from ~1.1e3 away they stop short of a "
-        "closed housing 1 unit around the light and light leaks out (measured: all 64 pixels lit "
-        "at 1e4 with every origin; clean at 1e3; SHADOW_EPSILON = 16 * 2^-24 closes it at 1e4 "
-        "and 1e5: a point light is no surface, its end of the segment needs no relative margin)"
-    ),
-)
 def test_far_lamp_housing_blocks_light_at_1e4():
+    """A closed housing 1 unit around a point light 1e4 from the lit plane: no light escapes
+    (shadow rays to a point light end at the light, not SHADOW_EPSILON of the segment short)."""
     m = run_far_case(FAR_CASES["far_lamp"], 1e4, "bounds")
     assert m["ok"], m

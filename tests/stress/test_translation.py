@@ -86,18 +86,12 @@ def test_offset_is_a_fixed_number_of_float_spacings():
     assert np.all(moved > 0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "BUG jaxray/accel/brute.py (the structure accel 'auto' picks for <= 64 triangles): the "
-        "grazing-lit plane scaled by 1e4 shows acne (measured 69-70 of 256 pixels darker than 0.9 "
-        "of the analytic value, min ratio 0.62-0.75) where the BVH, with the same spawn offsets, "
-        "shows none (cause not localized: brute's triangle test differs from the BVH's, it "
-        "projects every vertex into each ray's sheared frame). Near z = 0 the W&B offset is its "
-        "1/65536 floor, so the triangle test's own error decides."
-    ),
-)
 def test_brute_force_grazing_acne_at_scale_1e4(references):
+    """The grazing-lit plane scaled by 1e4 with the brute-force accel (what 'auto' picks for <= 64
+    triangles): no acne. It had shown 69-70 of 256 pixels darker than 0.9 of the analytic value:
+    rebased, the plane's hit points are small next to its vertices, and a spawn offset relative
+    to |p| alone let shadow rays re-hit the plane (now the offset also scales with the
+    triangle's extent, ``offset_origin(..., extent)``)."""
     case = SCENE_CASES["lit_plane_grazing"]
     brute = dataclasses.replace(case, build=lambda: case.build().replace(accel="brute"))
     m = run_scene_case(brute, scale=1e4)
