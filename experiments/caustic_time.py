@@ -37,14 +37,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 import jaxray
 from jaxray._errors import ConfigError
 from jaxray.io import atomic_path, write_json
-from jaxray.metrics import mse, psnr, relmse
+from jaxray.metrics import mse
 from jaxray.render import _compiled_pass, _resolve, make_integrator, scene_fingerprint
-from jaxray.scene.description import IntegratorSettings
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import error_metrics, read_config, with_integrator
 
 DEFAULTS = {
     "scene": "configs/scenes/caustic-glass.yaml",
@@ -71,16 +72,7 @@ def load_config(path: Path | None) -> dict:
     cfg = dict(DEFAULTS)
     if path is None:
         return cfg
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise ConfigError(f"{path}: cannot read ({e})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
-    for key, value in data.items():
-        if key not in DEFAULTS:
-            raise ConfigError(f"{path}: unknown key {key!r}; expected one of {sorted(DEFAULTS)}")
-        cfg[key] = value
+    cfg.update(read_config(path, DEFAULTS))
     for key in ("width", "height", "max_depth", "ref_spp", "ref_spp_per_call"):
         if not isinstance(cfg[key], int) or cfg[key] < 1:
             raise ConfigError(f"{path}: {key} is {cfg[key]!r}; expected a positive integer")
@@ -119,25 +111,8 @@ def get_scene(cfg: dict):
     return scene.replace(camera=cam)
 
 
-def with_integrator(scene, type_: str, max_depth: int, spp_per_pass: int = 1, params=None):
-    return scene.replace(
-        integrator=IntegratorSettings(
-            type=type_,
-            max_depth=max_depth,
-            rr_depth=5 if type_ == "path" else 1,
-            spp_per_pass=spp_per_pass,
-            params=tuple(sorted((params or {}).items())),
-        )
-    )
-
-
-def metrics(img, ref) -> dict:
-    return {"mse": mse(img, ref), "psnr": psnr(img, ref), "relmse": relmse(img, ref)}
-
-
 # ------------------------------------------------------------------------------- Mitsuba
 def _mitsuba():
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _peers import import_mitsuba
 
     mi = import_mitsuba()
@@ -304,7 +279,7 @@ def run(cfg: dict, out: Path, cache: Path) -> dict:
             if cpu[name] >= budget:
                 continue
             cpu[name] += m.step()
-            curves[name].append({"cpu_s": cpu[name], "spp": m.spp, **metrics(m.image(), ref)})
+            curves[name].append({"cpu_s": cpu[name], "spp": m.spp, **error_metrics(m.image(), ref)})
     wall = time.perf_counter() - wall0
     if "mitsuba" in methods:
         _, dr = _mitsuba()

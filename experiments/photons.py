@@ -35,15 +35,16 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-import yaml
 
 import jaxray
 from jaxray._errors import ConfigError
 from jaxray.io import atomic_path, write_json
-from jaxray.metrics import mse, psnr, relmse
 from jaxray.render import scene_fingerprint
-from jaxray.scene.description import IntegratorSettings, Material, Shape
+from jaxray.scene.description import Material, Shape
 from jaxray.scene.loading import load_scene
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import error_metrics, read_config, with_integrator
 
 DEFAULTS = {
     "res": 64,
@@ -76,15 +77,7 @@ def load_config(path: Path | None) -> dict:
     cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
     if path is None:
         return cfg
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise ConfigError(f"{path}: cannot read ({e})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
-    for key, value in data.items():
-        if key not in DEFAULTS:
-            raise ConfigError(f"{path}: unknown key {key!r}; expected one of {sorted(DEFAULTS)}")
+    for key, value in read_config(path, DEFAULTS).items():
         if isinstance(DEFAULTS[key], dict):
             if not isinstance(value, dict):
                 raise ConfigError(f"{path}: {key} is {value!r}; expected a mapping")
@@ -123,18 +116,6 @@ def get_scene(name: str, res: int):
     return scene.replace(camera=dataclasses.replace(scene.camera, width=res, height=res))
 
 
-def with_integrator(scene, type_, max_depth, spp_per_pass=1, **params):
-    return scene.replace(
-        integrator=IntegratorSettings(
-            type=type_,
-            max_depth=max_depth,
-            rr_depth=5 if type_ == "path" else 1,
-            spp_per_pass=spp_per_pass,
-            params=tuple(sorted(params.items())),
-        )
-    )
-
-
 def reference(scene, spp: int, max_depth: int, cache: Path, seed: int) -> np.ndarray:
     """High-spp path-traced reference, cached by scene fingerprint."""
     ref_scene = with_integrator(scene, "path", max_depth, spp_per_pass=min(spp, 64))
@@ -146,10 +127,6 @@ def reference(scene, spp: int, max_depth: int, cache: Path, seed: int) -> np.nda
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.save(f, img)
     return img
-
-
-def metrics(img, ref) -> dict:
-    return {"mse": mse(img, ref), "psnr": psnr(img, ref), "relmse": relmse(img, ref)}
 
 
 def false_colour(path: Path, img, ref, title: str):
@@ -188,8 +165,7 @@ def convergence_study(cfg, out: Path, cache: Path) -> dict:
                 "photon",
                 c["max_depth"],
                 c["spp_per_pass"],
-                global_photons=photons,
-                caustic_photons=photons,
+                {"global_photons": photons, "caustic_photons": photons},
             )
             r = jaxray.render(s, spp=c["spp"], seed=cfg["seed"], progress=False)
             row = {
@@ -197,7 +173,7 @@ def convergence_study(cfg, out: Path, cache: Path) -> dict:
                 "photons_per_map": photons,
                 "time_s": r.stats["time_s"],
                 "compile_s": r.stats["compile_s"],
-                **metrics(r.image, ref),
+                **error_metrics(r.image, ref),
                 "skipped": r.stats["skipped"],
                 "knn_overflow": r.stats["knn_overflow"],
             }
@@ -230,7 +206,7 @@ def _progressive(scene, budget_s, ref, seed):
     curve = []
 
     def cb(i, image, stats):
-        curve.append({"time_s": stats["time_s"], "spp": stats["spp"], **metrics(image, ref)})
+        curve.append({"time_s": stats["time_s"], "spp": stats["spp"], **error_metrics(image, ref)})
         if stats["time_s"] >= budget_s:
             raise _Budget
 
@@ -262,7 +238,7 @@ def _mitsuba_curve(scene, budget_s, ref, max_depth, seed):
         t0 = time.perf_counter()
         img = np.asarray(mi.render(ms, spp=spp, seed=seed).numpy()[..., :3], np.float32)
         t = time.perf_counter() - t0
-        curve.append({"time_s": t, "spp": spp, **metrics(img, ref)})
+        curve.append({"time_s": t, "spp": spp, **error_metrics(img, ref)})
         if t >= budget_s:
             return curve, unsupported
         spp *= 2
@@ -299,7 +275,7 @@ def time_study(cfg, out: Path, cache: Path) -> dict:
             raise ConfigError(f"time.methods: {method!r}; expected sppm, photon, path, mitsuba")
         type_, params = settings[method]
         spp_pass = 4 if method == "path" else 1
-        s = with_integrator(scene, type_, c["max_depth"], spp_pass, **params)
+        s = with_integrator(scene, type_, c["max_depth"], spp_pass, params)
         curves[method] = _progressive(s, budget, ref, cfg["seed"])
     table = []
     for t in c["budgets_s"]:
