@@ -26,6 +26,9 @@ BENCHMARKS = [
     ("experiments/bench_features.py", ["--out", "results/features.json"]),
     ("experiments/bench_spatial.py", ["--out", "results"]),
     ("experiments/bench_zbuffer.py", ["--out", "results/zbuffer.json"]),
+    ("experiments/bench_path_cpu.py", ["--out", "results/path_cpu.json", "--res", "128",
+                                       "--spp", "2"]),
+    ("experiments/bench_runner.py", ["--res", "256", "--spp", "160", "--out", "results"]),
     ("experiments/stress.py", ["--out", "results"]),
 ]
 
@@ -234,6 +237,121 @@ def zbuffer_section(data) -> str:
     ])
 
 
+def path_cpu_section(data) -> str:
+    return "\n".join([
+        "## Path tracing, one core each: CPU time per sample",
+        "",
+        "Command: `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false JAXRAY_HOST_DEVICES=1 taskset -c 1 "
+        "python experiments/bench_path_cpu.py --out results/path_cpu.json --res 128 --spp 2`",
+        "",
+        f"Both renderers in one process, one thread each ({data['timing']}); robust to machine "
+        "load. `cbox` is `cbox-rgb.xml` (brute-force accel), `bunny-*` the bunny in the Cornell "
+        "box (BVH) in each material, exported to Mitsuba with `jaxray.interop.to_mitsuba`.",
+        "",
+        _table(data["rows"], [
+            ("scene", "scene"), ("res", "res"), ("spp", "spp"), ("max_depth", "max depth"),
+            ("jaxray_cpu_us_per_sample", "jaxray CPU us/sample"),
+            ("mitsuba_cpu_us_per_sample", "Mitsuba CPU us/sample"),
+            ("speed_ratio", "jaxray / Mitsuba speed"),
+            ("jaxray_compile_s", "jaxray compile s"),
+        ]),
+    ])
+
+
+def runner_section(data) -> str:
+    rows = []
+    for name, run in data["runs"].items():
+        t = run["timings"]
+        rows.append({"run": name, **{k: t[k] for k in (
+            "time_s", "compile_s", "accel_build_s", "overhead_s", "setup_s", "log_s",
+            "checkpoint_s", "write_s", "other_s") if k in t},
+            "overhead %": 100 * t["overhead_frac"]})
+    m = data["machine"]
+    return "\n".join([
+        "## Runner overhead (`jaxray experiment`)",
+        "",
+        f"Command: `python experiments/bench_runner.py --res {data['resolution']} --spp "
+        f"{data['spp']} --out results`",
+        "",
+        f"`{data['scene']}` {data['resolution']}², {data['spp']} spp through the experiment runner "
+        "(config resolution, run hashing, progressive metrics at the logged passes, EXR/PNG/JSON "
+        "writes), in one fresh process: `cold` is its first run, `warm` the second; overhead = "
+        f"wall - render - compile - accel build; {data['devices']} devices; load average "
+        f"{m['load_avg_1_5_15_before'][0]:.1f} -> {m['load_avg_1_5_15_after'][0]:.1f}.",
+        "",
+        _table(rows, _scalar_columns(rows)),
+    ])
+
+
+def caustic_section(data) -> str:
+    rows = []
+    for r in data["equal_time"]:
+        row = {"CPU s": r["budget_s"]}
+        for k, v in r.items():
+            if isinstance(v, dict):
+                row[f"{k} PSNR dB"] = v["psnr"]
+                row[f"{k} relMSE"] = v["relmse"]
+        row.update({k: v for k, v in r.items() if k.endswith("_db")})
+        rows.append(row)
+    return "\n".join([
+        "## Caustic: SPPM vs path tracing at equal CPU time",
+        "",
+        "Commands: `python experiments/caustic_time.py --config configs/experiments/caustic-time.yaml "
+        "--out results/caustic-time --reference-only`, then `XLA_FLAGS=--xla_cpu_multi_thread_eigen="
+        "false JAXRAY_HOST_DEVICES=1 taskset -c 1 python experiments/caustic_time.py --config "
+        "configs/experiments/caustic-time.yaml --out results/caustic-time`",
+        "",
+        "pbrt-v3's caustic-glass (`configs/scenes/caustic-glass.yaml`: its glass mesh, floor and "
+        "camera; the spot light replaced by a small area light, no environment light), one core "
+        "per method, all methods interleaved in one run; reference: a long Mitsuba render.",
+        "",
+        _table(rows, [(k, k) for k in rows[0]]) if rows else "",
+    ])
+
+
+def cone_fit_section(radii, timing) -> str:
+    out = [
+        "## Cone estimator: fitted radius vs the best heuristic on held-out views",
+        "",
+        "Command: `python experiments/cone_fit.py --parts radii ...` (arguments in the JSON) and "
+        "`python experiments/cone_fit.py --parts timing` (results/cone_fit_radii.json, "
+        "results/cone_fit_timing.json)",
+        "",
+    ]
+    if radii is not None:
+        rows = []
+        for r in radii["radii"]:
+            b = r["best_heuristic"]
+            row = {"photons": r["photons"], "best heuristic": f"{b['family']} {b['setting']}",
+                   "heuristic MSE": b["mse"]}
+            for name, f in r["fits"].items():
+                row[f"{name} / best"] = f["vs_best_heuristic"]
+            row["per-pixel oracle / best"] = r["oracle_pixel_radius"]["gaussian"] / b["mse"]
+            rows.append(row)
+        a = radii["args"]
+        out += [
+            f"{a['size']}² views: fits on {a['train_views']} views x {a['fit_keys']} photon sets, "
+            f"evaluated on held-out views x {a['eval_keys']} fresh photon sets; every heuristic "
+            "at its best setting chosen on the evaluation set itself (favouring the heuristics).",
+            "",
+            _table(rows, [(k, k) for k in rows[0]]),
+            "",
+        ]
+    if timing is not None:
+        t = timing["timing"]
+        g = t["gradient_memory"]
+        out.append(
+            f"Global-radius fit at {t['size']}², {t['photons']:,} photon paths "
+            f"({t['stored']:,} stored): {t['fit']['iterations']} LM steps, {t['fit_s']:.1f} s "
+            f"wall with compilation ({t['fit_compiled_s']:.1f} s compiled), gradient program "
+            f"{(g['temp_bytes'] + g['argument_bytes']) / 2**30:.2f} GiB (temporaries + "
+            f"arguments), process peak {t['peak_rss_bytes'] / 2**30:.2f} GiB; "
+            f"{100 * t['fit']['truncated_fraction']:.0f}% of samples hit the k = {t['k']} "
+            "neighbour-list bound at the fitted radius."
+        )
+    return "\n".join(out)
+
+
 SECTIONS = [
     ("traversal.json", traversal_section),
     ("pathtrace.json", pathtrace_section),
@@ -242,6 +360,9 @@ SECTIONS = [
     ("features.json", features_section),
     ("bench_spatial.json", spatial_section),
     ("zbuffer.json", zbuffer_section),
+    ("path_cpu.json", path_cpu_section),
+    ("bench_runner.json", runner_section),
+    ("caustic-time/caustic_time.json", caustic_section),
     ("stress.json", stress_section),
 ]
 
@@ -265,6 +386,9 @@ def main(argv=None) -> int:
         data = _load(name)
         if data is not None:
             parts += ["", section(data)]
+    radii, timing = _load("cone_fit_radii.json"), _load("cone_fit_timing.json")
+    if radii is not None or timing is not None:
+        parts += ["", cone_fit_section(radii, timing)]
     from jaxray.io import atomic_path
 
     with atomic_path(ROOT / "BENCHMARKS.md") as tmp:
