@@ -216,8 +216,15 @@ def sharding_section(data) -> str:
 
 
 def spatial_section(data) -> str:
-    rows = [dict(kind=k, **{c: v for c, v in r.items() if isinstance(v, (int, float, str))})
-            for k, r in data["structures"].items()]
+    rows = []
+    for k, r in data["structures"].items():
+        row = dict(kind=k, **{c: v for c, v in r.items() if isinstance(v, (int, float, str))})
+        for rays in ("coherent", "random", "shadow"):
+            if rays in r:
+                row[f"{rays} Mrays/s"] = r[rays]["mrays_s"]
+        for c, v in r.get("ratio_vs_bvh", {}).items():
+            row[f"{c} / bvh"] = v
+        rows.append(row)
     return "\n".join([
         "## Spatial subdivisions against the BVH (bunny)",
         "",
