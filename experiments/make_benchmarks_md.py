@@ -234,6 +234,78 @@ def spatial_section(data) -> str:
     ])
 
 
+def structures_section(data) -> str:
+    rows = [r for r in data["rows"] if "skipped" not in r]
+    table = []
+    for r in rows:
+        row = {"mesh": r["mesh"], "triangles": r["n_triangles"], "structure": r["structure"]}
+        for key, title in (("build_s", "build s"), ("bytes_per_triangle", "B/tri"),
+                           ("sah_cost", "SAH cost"), ("tightness_mean", "tau"),
+                           ("hierarchy_cost", "hierarchy cost"),
+                           ("coherent_mrays_s", "coherent Mrays/s"),
+                           ("incoherent_mrays_s", "incoherent Mrays/s"),
+                           ("shadow_mrays_s", "shadow Mrays/s"),
+                           ("coherent_nodes_per_ray", "nodes/ray coh."),
+                           ("coherent_tris_per_ray", "tris/ray coh."),
+                           ("incoherent_nodes_per_ray", "nodes/ray inc."),
+                           ("incoherent_tris_per_ray", "tris/ray inc."),
+                           ("render_s", "cbox render s"), ("oracle_exact", "oracle exact"),
+                           ("agrees_with_bvh", "= bvh hits")):  # fmt: skip
+            v = r.get(key)
+            row[title] = "" if v is None else v
+        for key, title in (("sah_cost", "SAH cost"), ("tightness_mean", "tau"),
+                           ("hierarchy_cost", "hierarchy cost")):  # fmt: skip
+            if r.get(f"bvh_{key}") is not None:  # HBVH: the plain BVH's value next to its own
+                row[title] = f"{r[key]:.4g} (BVH {r[f'bvh_{key}']:.4g})"
+        table.append(row)
+    # per mesh: the fastest jaxray structure against each peer, same rays, same run
+    ratios = []
+    for mesh in dict.fromkeys(r["mesh"] for r in rows):
+        mine = [r for r in rows if r["mesh"] == mesh and r.get("kind") != "peer"]
+        for peer in [r for r in rows if r["mesh"] == mesh and r.get("kind") == "peer"]:
+            row = {"mesh": mesh, "peer": f"{peer['structure']} ({peer.get('threads', '?')} thr.)"}
+            for s in ("coherent", "incoherent", "shadow"):
+                k = f"{s}_mrays_s"
+                best = max((r for r in mine if r.get(k)), key=lambda r: r[k], default=None)
+                if best is not None and peer.get(k):
+                    ratio = best[k] / peer[k]
+                    row[f"{s}: fastest jaxray / peer"] = f"{ratio:.3f} ({best['structure']})"
+            b = next((r for r in mine if r["structure"] == "bvh"), None)
+            if b is not None and peer.get("build_s"):
+                row["bvh build / peer build"] = b["build_s"] / peer["build_s"]
+            ratios.append(row)
+    skipped = [f"* {r['mesh']} / {r['structure']}: {r['skipped']}" for r in data["rows"]
+               if "skipped" in r]  # fmt: skip
+    s, m = data.get("settings", {}), data["machine"]
+    notes = {r["mesh"]: r["mesh_note"] for r in rows if r.get("mesh_note")}
+    flag = {"full": " --full", "quick": " --quick"}.get(data.get("mode"), "")
+    out = [
+        "## Acceleration structures: every structure on every mesh (issue 3)",
+        "",
+        f"Command: `python experiments/structures.py --out results/structures{flag}` "
+        "(resumable: finished cells are read back from `rows/`)",
+        "",
+        f"jaxray on {len(m['jax_devices'])} host devices; {s.get('peers_note', '')}. "
+        f"{s.get('counts_note', '')}. Coherent rays: "
+        f"{s.get('rays', {}).get('coherent_width', '?')}² pinhole; incoherent and shadow: "
+        f"{s.get('rays', {}).get('incoherent', '?'):,}; load average at the end "
+        f"{m['load_avg_at_end'][0]:.1f}; peak RSS {m['peak_rss_gib']:.2f} GiB.",
+        "",
+        *(f"* `{mesh}`: {note}." for mesh, note in notes.items()),
+        "",
+        _table(table, [(k, k) for k in table[0]]) if table else "",
+        "",
+        _table(ratios, _scalar_columns(ratios)) if ratios else "",
+    ]
+    if skipped:
+        out += ["", "Cells not run:", "", *skipped]
+    out += ["", "![build time](results/structures/build_time.png) "
+            "![render time](results/structures/render_time.png)", "",
+            "![tests per ray](results/structures/tests_per_ray.png)", "",
+            "![against triangle count](results/structures/vs_triangles.png)"]  # fmt: skip
+    return "\n".join(out)
+
+
 def zbuffer_section(data) -> str:
     return "\n".join([
         "## Z-buffer rasterisation vs ray-cast primary visibility",
@@ -367,6 +439,7 @@ SECTIONS = [
     ("bench_sharding.json", sharding_section),
     ("features.json", features_section),
     ("bench_spatial.json", spatial_section),
+    ("structures/structures.json", structures_section),
     ("zbuffer.json", zbuffer_section),
     ("path_cpu.json", path_cpu_section),
     ("bench_runner.json", runner_section),

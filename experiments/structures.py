@@ -1,30 +1,42 @@
 """Acceleration-structures study: every structure on every mesh, one command.
 
-    python experiments/structures.py --out results/structures [--config FILE] [--full]
+    python experiments/structures.py --out results/structures [--config FILE] [--quick | --full]
 
-For each mesh of the config (Stanford models from the data folder, and real meshes subdivided to
-~50k in the default config, 1M/4M/10M with ``--full``) and each structure (``jaxray.accel``
-kinds and configured variants; brute force only up to ``brute_max_triangles``) one row:
+``--quick`` (the config's ``quick:`` overrides) is a few-minute check on a small mesh; the
+default is the config's top level (minutes); ``--full`` (``full:``) is the issue's sweep: the
+Stanford models and real meshes subdivided to ~1M, ~4M and >= 10M triangles (hours).
+
+For each mesh (Stanford models from the data folder, and real meshes refined by 1-to-4 midpoint
+subdivision, named ``<base>-sub<k>`` and saying so in ``mesh_note``) and each structure
+(``jaxray.accel`` kinds and configured variants) one row, a *cell*:
 
 * build: time, ``nbytes`` and bytes/triangle, the structure's statistics (SAH cost, HBVH
-  tightness and hierarchy cost next to the plain BVH's, ...);
+  tightness and hierarchy cost next to the plain BVH's, ...), peak RSS after the build;
 * traversal: Mrays/s for coherent camera rays, incoherent rays and shadow rays (best of ``reps``,
   compile reported apart), all host devices (``intersect_sharded``);
+* node and triangle tests per ray (``jaxray.accel.counting.traversal_counts``, a host replay of
+  the traversal, on a random subsample of ``rays.counts`` rays of every set);
 * agreement with the brute-force oracle on a sample of every ray set (closest-hit face ids,
-  hit/miss, any-hit), exact or not;
+  hit/miss, any-hit) and, over all rays, with the ``bvh`` row (a digest of the face ids);
 * render: time of a path-traced frame of the Cornell box with the model inside (compile apart).
 
-Mitsuba 3 (``peers: [mitsuba]``) adds reference rows on the same rays. A last part compares
-quadtree adaptive sampling (``jaxray.adaptive``) with uniform sampling on the Cornell box: samples
-saved, and relMSE against a high-spp reference at equal time and equal samples.
+Reference columns on the same rays in the same run (``peers:``): Mitsuba 3 ``llvm_ad_rgb``
+(``scene.ray_intersect`` / ``ray_test`` on its own thread pool, and the same Cornell-box frame
+through ``jaxray.interop.to_mitsuba``) and Intel Embree 4 through ``embreex`` (one thread, one
+``rtcIntersect1`` per ray). Cells beyond a structure's ``max_triangles`` (memory / time budget)
+and cells that run out of memory are recorded as skipped with the reason.
 
-Outputs under ``--out`` (every file written atomically): ``rows/<key>.json`` one per finished row,
-keyed by a hash of everything that determines it (rerunning skips finished rows: the study is
-resumable), ``structures.json`` / ``structures.csv`` (tidy, one row per mesh x structure),
+A last part compares quadtree adaptive sampling (``jaxray.adaptive``) with uniform sampling on
+the Cornell box: samples saved, and relMSE against a high-spp reference at equal time and equal
+samples.
+
+Outputs under ``--out`` (every file written atomically): ``rows/<key>.json`` one per finished
+cell, keyed by a hash of everything that determines it (rerunning skips finished cells: the study
+is resumable), ``structures.json`` / ``structures.csv`` (tidy, one row per mesh x structure),
 ``adaptive.json``, and figures ``build_time.png`` / ``render_time.png`` (grouped bars per mesh,
-as the thesis's Figures 4.15 / 4.16), ``vs_triangles.png`` (build time, render time, Mrays/s and
-bytes/triangle against the triangle count, log axes). Timings on a loaded machine are noisy:
-compare ratios within one run.
+as the thesis's Figures 4.15 / 4.16), ``tests_per_ray.png`` (node and triangle tests per ray),
+``vs_triangles.png`` (build time, render time, Mrays/s and bytes/triangle against the triangle
+count, log axes). Timings on a loaded machine are noisy: compare ratios within one run.
 """
 
 from __future__ import annotations
@@ -33,6 +45,7 @@ import argparse
 import copy
 import csv
 import dataclasses
+import gc
 import hashlib
 import io
 import json
@@ -64,6 +77,7 @@ from jaxray.accel import (
     occluded_brute,
     occluded_sharded,
 )
+from jaxray.accel.counting import COUNT_KEYS, traversal_counts
 from jaxray.adaptive import render_adaptive
 from jaxray.data import data_path
 from jaxray.io import atomic_path, write_json
@@ -75,15 +89,18 @@ from jaxray.scene.description import Material, Shape
 
 DEFAULT_CONFIG = ROOT / "configs" / "experiments" / "structures.yaml"
 #: Bump when a row's meaning changes (it is part of every row key).
-ROW_VERSION = 2
+ROW_VERSION = 3
+RAY_SETS = ("coherent", "incoherent", "shadow")
+MODES = ("quick", "full")
 
 _TOP = ("description", "meshes", "subdivided", "accels", "accel_options", "variants",
-        "brute_max_triangles", "rays", "render", "adaptive", "peers", "full")  # fmt: skip
-_RAYS = ("coherent_width", "incoherent", "oracle", "oracle_max_triangles", "reps", "seed")
+        "max_triangles", "rays", "render", "adaptive", "peers", *MODES)  # fmt: skip
+_RAYS = ("coherent_width", "incoherent", "oracle", "oracle_max_triangles", "counts", "reps",
+         "seed")  # fmt: skip
 _RENDER = ("width", "height", "spp", "spp_per_pass", "max_depth", "model_height_mm")
 _ADAPTIVE = ("width", "height", "threshold", "spp_max", "spp_per_pass", "min_spp", "max_tile",
              "min_tile", "reference_spp", "max_depth")  # fmt: skip
-PEERS = ("mitsuba",)
+PEERS = ("mitsuba", "embree")
 
 
 # ----------------------------------------------------------------------------------- config
@@ -109,7 +126,9 @@ def _check_block(cfg, name, keys, path, numeric=True):
     _need(not extra, path, name, f"only the keys {', '.join(keys)}; unknown: {sorted(extra)}")
 
 
-def load_config(path: pathlib.Path, full: bool) -> dict:
+def load_config(path: pathlib.Path, mode: str | None = None) -> dict:
+    """The study's settings: the config's top level, with ``mode``'s block (``"quick"`` or
+    ``"full"``) replacing the top-level keys it names."""
     try:
         cfg = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -121,13 +140,16 @@ def load_config(path: pathlib.Path, full: bool) -> dict:
     _need(
         not unknown, path, "<top>", f"only the keys {', '.join(_TOP)}; unknown: {sorted(unknown)}"
     )
-    if full:
-        over = cfg.get("full") or {}
-        _need(isinstance(over, dict), path, "full", "a mapping of top-level keys to replace")
-        bad = set(over) - (set(_TOP) - {"full"})
-        _need(not bad, path, "full", f"top-level keys only; unknown: {sorted(bad)}")
-        cfg = {**cfg, **copy.deepcopy(over)}
-    cfg.pop("full", None)
+    for m in MODES:
+        over = cfg.get(m) or {}
+        _need(isinstance(over, dict), path, m, "a mapping of top-level keys to replace")
+        bad = set(over) - (set(_TOP) - set(MODES))
+        _need(not bad, path, m, f"top-level keys only; unknown: {sorted(bad)}")
+    if mode is not None:
+        _need(mode in MODES, path, "<mode>", f"one of {MODES}, got {mode!r}")
+        cfg = {**cfg, **copy.deepcopy(cfg.get(mode) or {})}
+    for m in MODES:
+        cfg.pop(m, None)
     for i, m in enumerate(cfg.get("meshes") or []):
         _need(
             isinstance(m, dict) and set(m) == {"name", "file"},
@@ -184,9 +206,18 @@ def load_config(path: pathlib.Path, full: bool) -> dict:
             f"{{name: ..., kind: <one of {list(ACCEL_KINDS)}>, options: {{...}}}}",
         )
     cfg["variants"] = variants
+    lim = cfg.get("max_triangles") or {}
     _need(
-        isinstance(cfg.get("brute_max_triangles"), int), path, "brute_max_triangles", "an integer"
+        isinstance(lim, dict)
+        and all(
+            k in ACCEL_KINDS and isinstance(v, int) and not isinstance(v, bool) and v > 0
+            for k, v in lim.items()
+        ),
+        path,
+        "max_triangles",
+        f"a mapping from a kind in {list(ACCEL_KINDS)} to a positive triangle count",
     )
+    cfg["max_triangles"] = lim
     _check_block(cfg, "rays", _RAYS, path)
     _check_block(cfg, "render", _RENDER, path)
     _check_block(cfg, "adaptive", _ADAPTIVE, path)
@@ -226,7 +257,14 @@ def load_meshes(cfg) -> tuple[list[dict], list[str]]:
         V, F = np.asarray(tm.vertices, np.float32), np.asarray(tm.faces, np.int64)
         base[m["name"]] = (V, F, str(m["file"]))
         meshes.append(
-            {"name": m["name"], "source": str(m["file"]), "subdivisions": 0, "V": V, "F": F}
+            {
+                "name": m["name"],
+                "source": str(m["file"]),
+                "subdivisions": 0,
+                "n_triangles": len(F),
+                "V": V,
+                "F": F,
+            }
         )
     for s in cfg.get("subdivided") or []:
         if s["base"] not in base:
@@ -244,6 +282,7 @@ def load_meshes(cfg) -> tuple[list[dict], list[str]]:
                 "subdivisions": k,
                 "note": f"subdivided from {src} by trimesh 1-to-4 midpoint subdivision "
                 f"({k}x trimesh.remesh.subdivide): a real mesh, refined",
+                "n_triangles": len(Fs),
                 "V": np.asarray(Vs, np.float32),
                 "F": np.asarray(Fs, np.int64),
             }
@@ -325,7 +364,102 @@ def cornell_with(V, F, render_cfg, kind):
     )
 
 
-def run_row(mesh, name, kind, options, cfg, rays, oracle_idx):
+def _digest(a) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]
+
+
+class MeshRays:
+    """The rays of one mesh and what every cell of the mesh shares: the oracle's answers on the
+    ``oracle`` subsample (computed once, on first use) and the ``counts`` subsample."""
+
+    def __init__(self, mesh, rc):
+        self.V, self.F = mesh["V"], mesh["F"]
+        self.rays = make_rays(
+            self.V, int(rc["coherent_width"]), int(rc["incoherent"]), int(rc["seed"])
+        )
+        rng = np.random.default_rng(int(rc["seed"]) + 1)
+        pick = lambda n, k: np.sort(rng.choice(n, size=min(int(k), n), replace=False))
+        self.oracle_idx = {k: pick(len(v[0]), rc["oracle"]) for k, v in self.rays.items()}
+        self.count_idx = {k: pick(len(v[0]), rc["counts"]) for k, v in self.rays.items()}
+        self.check = len(self.F) <= rc["oracle_max_triangles"]
+        self._oracle = {}
+
+    def oracle(self, set_name):
+        """Brute-force answers on the oracle subsample: face ids (closest hit) or occlusion."""
+        if set_name not in self._oracle:
+            sub = self.oracle_idx[set_name]
+            r = self.rays[set_name]
+            if set_name == "shadow":
+                ans = np.asarray(occluded_brute(self.V, self.F, *(x[sub] for x in r)))
+            else:
+                ans = np.asarray(intersect_brute(self.V, self.F, r[0][sub], r[1][sub]).prim)
+            self._oracle[set_name] = ans
+        return self._oracle[set_name]
+
+    def agreement(self, set_name, answer):
+        """Agreement of a full-set ``answer`` (face ids, -1 = miss; or occlusion flags) with the
+        oracle on its subsample."""
+        sub = self.oracle_idx[set_name]
+        ref, mine = self.oracle(set_name), np.asarray(answer)[sub]
+        if set_name == "shadow":
+            return {"n": len(sub), "occluded_agree": float(np.mean(mine == ref))}
+        return {
+            "n": len(sub),
+            "prim_agree": float(np.mean(mine == ref)),
+            "hit_miss_agree": float(np.mean((mine >= 0) == (ref >= 0))),
+        }
+
+
+def _traversal(row, acc, mr: MeshRays, rc):
+    """Timed traversal of every ray set, oracle agreement, face-id digests, and the host replay's
+    node and triangle tests per ray on the counts subsample (brute force: no nodes, every
+    triangle)."""
+    agree, counts = {}, {}
+    for set_name in RAY_SETS:
+        r = mr.rays[set_name]
+        fn = _F_OCC if set_name == "shadow" else _F_INT
+        t, comp, out = _timed(fn, acc, *(jnp.asarray(x) for x in r), reps=rc["reps"])
+        row[f"{set_name}_mrays_s"] = len(r[0]) / t / 1e6
+        row[f"{set_name}_compile_s"] = comp
+        ans = np.asarray(out) if set_name == "shadow" else np.asarray(out.prim, np.int32)
+        row[f"{set_name}_hit_fraction"] = float(np.mean(ans if set_name == "shadow" else ans >= 0))
+        row[f"{set_name}_digest"] = _digest(ans)
+        if mr.check:
+            agree[set_name] = mr.agreement(set_name, ans)
+        sub = mr.count_idx[set_name]
+        if row["kind"] == "brute":
+            row[f"{set_name}_nodes_per_ray"] = row[f"{set_name}_node_tests_per_ray"] = 0.0
+            row[f"{set_name}_tris_per_ray"] = float(len(mr.F))
+            continue
+        t0 = time.perf_counter()
+        c = traversal_counts(acc, mr.V, mr.F, *(x[sub] for x in r), any_hit=set_name == "shadow")
+        mine = ans[sub] if set_name == "shadow" else ans[sub] >= 0
+        counts[set_name] = {
+            "n": len(sub),
+            **{f"{k}_per_ray": float(c[k].mean()) for k in COUNT_KEYS},
+            # the replay reaches the same hit/miss verdicts as the timed device traversal
+            "replay_agree": float(np.mean(np.isfinite(c["t"]) == mine)),
+            "replay_s": time.perf_counter() - t0,
+        }
+        row[f"{set_name}_nodes_per_ray"] = counts[set_name]["inner_per_ray"]
+        row[f"{set_name}_node_tests_per_ray"] = sum(
+            counts[set_name][f"{k}_per_ray"] for k in ("box", "sphere", "plane")
+        )
+        row[f"{set_name}_tris_per_ray"] = counts[set_name]["tri_per_ray"]
+    if counts:
+        row["counts"] = counts
+    if mr.check:
+        row["oracle_exact"] = all(
+            v.get("prim_agree", 1.0) == 1.0 and v.get("occluded_agree", 1.0) == 1.0
+            for v in agree.values()
+        )
+    else:
+        row["oracle_exact"] = None
+        agree["skipped"] = f"more than oracle_max_triangles={rc['oracle_max_triangles']}"
+    row["oracle"] = agree
+
+
+def run_row(mesh, name, kind, options, cfg, mr: MeshRays):
     V, F = mesh["V"], mesh["F"]
     rc = cfg["rays"]
     row = {
@@ -345,112 +479,115 @@ def run_row(mesh, name, kind, options, cfg, rays, oracle_idx):
     row["nbytes"] = int(acc.nbytes)
     row["bytes_per_triangle"] = acc.nbytes / max(len(F), 1)
     st = dict(acc.stats)
-    for k in (
-        "sah_cost",
-        "bvh_sah_cost",
-        "tightness_mean",
-        "bvh_tightness_mean",
-        "hierarchy_cost",
-        "bvh_hierarchy_cost",
-        "mode_counts",
-        "n_nodes",
-        "n_inner",
-        "n_leaves",
-        "max_depth",
-    ):
+    for k in ("sah_cost", "bvh_sah_cost", "tightness_mean", "bvh_tightness_mean",
+              "hierarchy_cost", "bvh_hierarchy_cost", "mode_counts", "n_nodes", "n_inner",
+              "n_leaves", "max_depth", "references_per_triangle"):  # fmt: skip
         if k in st:
             row[k] = st[k]
-    check = len(F) <= rc["oracle_max_triangles"]
-    agree = {}
-    for set_name in ("coherent", "incoherent"):
-        o, d = rays[set_name]
-        t, comp, h = _timed(_F_INT, acc, jnp.asarray(o), jnp.asarray(d), reps=rc["reps"])
-        row[f"{set_name}_mrays_s"] = len(o) / t / 1e6
-        row[f"{set_name}_compile_s"] = comp
-        row[f"{set_name}_hit_fraction"] = float(np.mean(np.asarray(h.prim) >= 0))
-        if check:
-            sub = oracle_idx[set_name]
-            b = intersect_brute(V, F, o[sub], d[sub])
-            hp, bp = np.asarray(h.prim)[sub], np.asarray(b.prim)
-            agree[set_name] = {
-                "n": len(sub),
-                "prim_agree": float(np.mean(hp == bp)),
-                "hit_miss_agree": float(np.mean((hp >= 0) == (bp >= 0))),
-            }
-    o, d, tm = rays["shadow"]
-    t, comp, occ = _timed(
-        _F_OCC, acc, jnp.asarray(o), jnp.asarray(d), jnp.asarray(tm), reps=rc["reps"]
-    )
-    row["shadow_mrays_s"] = len(o) / t / 1e6
-    row["shadow_compile_s"] = comp
-    if check:
-        sub = oracle_idx["shadow"]
-        ob = np.asarray(occluded_brute(V, F, o[sub], d[sub], tm[sub]))
-        agree["shadow"] = {
-            "n": len(sub),
-            "occluded_agree": float(np.mean(np.asarray(occ)[sub] == ob)),
-        }
-        row["oracle_exact"] = all(
-            v.get("prim_agree", 1.0) == 1.0 and v.get("occluded_agree", 1.0) == 1.0
-            for v in agree.values()
-        )
-    else:
-        row["oracle_exact"] = None
-        agree["skipped"] = f"more than oracle_max_triangles={rc['oracle_max_triangles']}"
-    row["oracle"] = agree
+    _traversal(row, acc, mr, rc)
+    del acc
     # render: the Cornell box with the model inside, this structure over all its triangles
     scene = cornell_with(V, F, cfg["render"], kind)
-    sf = scene.triangles()[1]
-    if kind == "brute" and len(sf) > cfg["brute_max_triangles"]:
-        row["render_s"] = None
-    else:
-        build = lambda v, f: build_accel(v, f, kind=kind, **options)  # rebased vertices
-        arrays, _ = scene_arrays(scene, accel=build)
-        res = render(scene, spp=int(cfg["render"]["spp"]), arrays=arrays, progress=False)
-        row["render_s"] = res.stats["time_s"]
-        row["render_compile_s"] = res.stats["compile_s"]
-        row["render_samples_per_s"] = res.stats["samples_per_s"]
-        row["render_nonfinite"] = res.stats["nonfinite_samples"]
-    del acc
+    build = lambda v, f: build_accel(v, f, kind=kind, **options)  # rebased vertices
+    arrays, _ = scene_arrays(scene, accel=build)
+    res = render(scene, spp=int(cfg["render"]["spp"]), arrays=arrays, progress=False)
+    row["render_s"] = res.stats["time_s"]
+    row["render_compile_s"] = res.stats["compile_s"]
+    row["render_samples_per_s"] = res.stats["samples_per_s"]
+    row["render_nonfinite"] = res.stats["nonfinite_samples"]
     return row
 
 
-def run_peer_row(mesh, cfg, rays, oracle_idx):
+def _peer_base(mesh, name):
+    return {
+        "mesh": mesh["name"],
+        "structure": name,
+        "kind": "peer",
+        "options": {},
+        "n_triangles": mesh["n_triangles"],
+        "subdivisions": mesh["subdivisions"],
+        "source": mesh["source"],
+    }
+
+
+def run_mitsuba_row(mesh, cfg, mr: MeshRays):
+    """Mitsuba 3 llvm_ad_rgb on the same rays (its own thread pool: all cores), and the same
+    Cornell-box frame rendered through ``jaxray.interop.to_mitsuba``."""
     try:
         import _mitsuba_peer as peer
 
-        peer.load()
+        mi, dr = peer.load()
     except (ImportError, SystemExit, RuntimeError, OSError) as e:
-        return {
-            "mesh": mesh["name"],
-            "structure": "mitsuba",
-            "kind": "peer",
-            "skipped": f"mitsuba unavailable: {e}",
-        }
+        return {**_peer_base(mesh, "mitsuba"), "skipped": f"mitsuba unavailable: {e}"}
+    from jaxray.interop import to_mitsuba
+
     V, F = mesh["V"], mesh["F"]
     scene, b1 = peer.build_scene(V, F)
     del scene
     scene, b2 = peer.build_scene(V, F)
-    row = {
-        "mesh": mesh["name"],
-        "structure": "mitsuba",
-        "kind": "peer",
-        "options": {},
-        "n_triangles": len(F),
-        "subdivisions": mesh["subdivisions"],
-        "source": mesh["source"],
-        "build_s": min(b1, b2),
-        "threads": peer.thread_count(),
-        "render_s": None,
-    }
+    row = {**_peer_base(mesh, "mitsuba"), "build_s": min(b1, b2), "threads": peer.thread_count()}
     reps = cfg["rays"]["reps"]
-    for set_name in ("coherent", "incoherent"):
-        o, d = rays[set_name]
-        t, _, _ = peer.time_intersect(scene, o, d, reps=reps)
-        row[f"{set_name}_mrays_s"] = len(o) / t / 1e6
-    o, d, tm = rays["shadow"]
-    t, _ = peer.time_occluded(scene, o, d, tm, reps=reps)
-    row["shadow_mrays_s"] = len(o) / t / 1e6
+    agree = {}
+    for set_name in RAY_SETS:
+        r = mr.rays[set_name]
+        if set_name == "shadow":
+            t, ans = peer.time_occluded(scene, *r, reps=reps)
+        else:
+            t, _, ans = peer.time_intersect(scene, *r, reps=reps)
+        row[f"{set_name}_mrays_s"] = len(r[0]) / t / 1e6
+        if mr.check:
+            agree[set_name] = mr.agreement(set_name, ans)
+    row["oracle"] = agree
+    del scene
+    d, unsupported = to_mitsuba(cornell_with(V, F, cfg["render"], "bvh"))
+    mscene = mi.load_dict(d)
+    spp = int(cfg["render"]["spp"])
+    mi.render(mscene, spp=spp, seed=1)  # warm-up: traces and compiles the kernel
+    t0 = time.perf_counter()
+    img = mi.render(mscene, spp=spp, seed=2)
+    dr.eval(img)
+    dr.sync_thread()
+    row["render_s"] = time.perf_counter() - t0
+    row["render_samples_per_s"] = (
+        cfg["render"]["width"] * cfg["render"]["height"] * spp / row["render_s"]
+    )
+    row["render_export_unsupported"] = unsupported
+    return row
+
+
+def run_embree_row(mesh, cfg, mr: MeshRays):
+    """Embree 4 (``embreex``) on the same rays: one thread, one ``rtcIntersect1`` /
+    ``rtcOccluded1`` per ray; build = scene creation + commit (on the first query)."""
+    try:
+        import embreex  # noqa: F401
+        from _peers import embree_intersect, embree_scene
+    except ImportError as e:
+        return {**_peer_base(mesh, "embree"), "skipped": f"embreex unavailable: {e}"}
+    V, F = mesh["V"], mesh["F"]
+    one = mr.rays["coherent"]
+    builds = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        scene = embree_scene(V, F)
+        embree_intersect(scene, one[0][:1], one[1][:1])  # commits the scene: builds its BVH
+        builds.append(time.perf_counter() - t0)
+    row = {**_peer_base(mesh, "embree"), "build_s": min(builds), "threads": 1}
+    agree = {}
+    for set_name in RAY_SETS:
+        r = mr.rays[set_name]
+        best = math.inf
+        for _ in range(max(1, cfg["rays"]["reps"])):
+            t0 = time.perf_counter()
+            if set_name == "shadow":
+                ans = embree_intersect(scene, *r, occluded=True)
+            else:
+                ans = embree_intersect(scene, *r)[1]
+            best = min(best, time.perf_counter() - t0)
+        row[f"{set_name}_mrays_s"] = len(r[0]) / best / 1e6
+        if mr.check:
+            agree[set_name] = mr.agreement(set_name, ans)
+    row["oracle"] = agree
+    row["render_s"] = None
     return row
 
 
@@ -528,9 +665,24 @@ def run_adaptive(cfg, out: pathlib.Path) -> dict:
 # ----------------------------------------------------------------------------------- outputs
 CSV_COLUMNS = ("mesh", "structure", "kind", "n_triangles", "subdivisions", "build_s", "nbytes",
                "bytes_per_triangle", "sah_cost", "bvh_sah_cost", "tightness_mean",
-               "bvh_tightness_mean", "hierarchy_cost", "bvh_hierarchy_cost", "coherent_mrays_s",
-               "incoherent_mrays_s", "shadow_mrays_s", "render_s", "render_compile_s",
-               "oracle_exact", "peak_rss_gib", "skipped")  # fmt: skip
+               "bvh_tightness_mean", "hierarchy_cost", "bvh_hierarchy_cost",
+               *(f"{s}_{m}" for s in RAY_SETS for m in ("mrays_s", "nodes_per_ray",
+                                                         "node_tests_per_ray", "tris_per_ray")),
+               "render_s", "render_compile_s", "oracle_exact", "agrees_with_bvh", "threads",
+               "build_peak_rss_gib", "peak_rss_gib", "mesh_note", "skipped")  # fmt: skip
+
+
+def mark_agreement(rows):
+    """``agrees_with_bvh`` per jaxray row: its face ids (closest hit) and occlusion flags equal the
+    ``bvh`` row's on every ray of every set (digests), or None without a bvh row."""
+    ref = {r["mesh"]: r for r in rows if r.get("structure") == "bvh" and "skipped" not in r}
+    for r in rows:
+        b = ref.get(r["mesh"])
+        if r.get("kind") == "peer" or "skipped" in r or b is None:
+            r["agrees_with_bvh"] = None
+        else:
+            r["agrees_with_bvh"] = all(r[f"{s}_digest"] == b[f"{s}_digest"] for s in RAY_SETS)
+    return rows
 
 
 def write_csv(path, rows):
@@ -565,13 +717,16 @@ def plot(rows, out: pathlib.Path):
     ):
         fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(meshes) * max(1, len(structs)) / 3), 4))
         wdt = 0.8 / max(len(structs), 1)
+        any_bar = False
         for j, s in enumerate(structs):
             vals = [get.get((m, s), {}).get(metric) for m in meshes]
-            xs = [i + j * wdt for i, v in enumerate(vals) if v is not None]
-            ax.bar(xs, [v for v in vals if v is not None], wdt, label=s)
+            xs = [i + j * wdt for i, v in enumerate(vals) if v]
+            ax.bar(xs, [v for v in vals if v], wdt, label=s)
+            any_bar |= bool(xs)
         ax.set_xticks([i + 0.4 - wdt / 2 for i in range(len(meshes))])
         ax.set_xticklabels([f"{m}\n{n_tri[m]:,}" for m in meshes], fontsize=8)
-        ax.set_yscale("log")
+        if any_bar:  # (log axes need a positive value)
+            ax.set_yscale("log")
         ax.set_ylabel(label)
         ax.legend(fontsize=7, ncol=2)
         _savefig(fig, out / fname)
@@ -588,9 +743,7 @@ def plot(rows, out: pathlib.Path):
     for ax, (metric, label) in zip(axes.ravel(), panels, strict=True):
         for s in structs:
             pts = sorted(
-                (r["n_triangles"], r[metric])
-                for r in rows
-                if r["structure"] == s and r.get(metric) is not None
+                (r["n_triangles"], r[metric]) for r in rows if r["structure"] == s and r.get(metric)
             )
             if pts:
                 ax.plot(*zip(*pts, strict=True), "o-", label=s)
@@ -601,27 +754,82 @@ def plot(rows, out: pathlib.Path):
     axes[0, 0].legend(fontsize=7)
     _savefig(fig, out / "vs_triangles.png")
     plt.close(fig)
+    # node and triangle tests per ray (host replay), grouped bars per mesh, one panel per ray set
+    counted = [s for s in structs if any("counts" in get.get((m, s), {}) for m in meshes)]
+    if counted:
+        fig, axes = plt.subplots(2, 3, figsize=(15, 7), sharex=True)
+        wdt = 0.8 / len(counted)
+        for col, set_name in enumerate(RAY_SETS):
+            for ax, metric, label in (
+                (axes[0, col], "nodes_per_ray", "inner nodes visited / ray"),
+                (axes[1, col], "tris_per_ray", "triangle tests / ray"),
+            ):
+                any_bar = False
+                for j, s in enumerate(counted):
+                    vals = [get.get((m, s), {}).get(f"{set_name}_{metric}") for m in meshes]
+                    xs = [i + j * wdt for i, v in enumerate(vals) if v]
+                    ax.bar(xs, [v for v in vals if v], wdt, label=s)
+                    any_bar |= bool(xs)
+                if any_bar:
+                    ax.set_yscale("log")
+                if col == 0:
+                    ax.set_ylabel(label)
+                ax.set_title(set_name, fontsize=9)
+                ax.set_xticks([i + 0.4 - wdt / 2 for i in range(len(meshes))])
+                ax.set_xticklabels([f"{m}\n{n_tri[m]:,}" for m in meshes], fontsize=7)
+        axes[0, 0].legend(fontsize=7, ncol=2)
+        fig.tight_layout()
+        _savefig(fig, out / "tests_per_ray.png")
+        plt.close(fig)
 
 
 # ----------------------------------------------------------------------------------- main
+def structures_of(cfg):
+    """(name, kind, options) of every cell of a mesh: the configured kinds, then the variants."""
+    out = [(k, k, cfg["accel_options"].get(k, {})) for k in cfg["accels"]]
+    return out + [(v["name"], v["kind"], v.get("options") or {}) for v in cfg["variants"]]
+
+
+def run_cell(mesh, name, kind, options, cfg, mr: MeshRays) -> dict:
+    """One (mesh, structure) cell; beyond the kind's ``max_triangles``, or out of memory, a row
+    with the reason it was skipped."""
+    n = mesh["n_triangles"]
+    limit = cfg["max_triangles"].get(kind)
+    if limit is not None and n > limit:
+        return {**_peer_base(mesh, name), "kind": kind, "options": options,
+                "skipped": f"{kind} not run beyond max_triangles={limit:,} (memory / time "
+                f"budget of the config), this mesh has {n:,}"}  # fmt: skip
+    try:
+        if kind == "peer":
+            return (run_mitsuba_row if name == "mitsuba" else run_embree_row)(mesh, cfg, mr)
+        return run_row(mesh, name, kind, options, cfg, mr)
+    except MemoryError as e:
+        gc.collect()
+        return {**_peer_base(mesh, name), "kind": kind, "options": options,
+                "skipped": f"out of memory: {type(e).__name__}: {e}"}  # fmt: skip
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/structures", help="output folder")
     ap.add_argument("--config", default=str(DEFAULT_CONFIG))
-    ap.add_argument("--full", action="store_true", help="apply the config's `full:` overrides")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="the config's `quick:` overrides")
+    mode.add_argument("--full", action="store_true", help="the config's `full:` overrides")
     ap.add_argument("--skip-adaptive", action="store_true")
     args = ap.parse_args(argv)
     cfg_path = pathlib.Path(args.config)
-    cfg = load_config(cfg_path, args.full)
+    run_mode = "quick" if args.quick else "full" if args.full else None
+    cfg = load_config(cfg_path, run_mode)
     out = pathlib.Path(args.out)
     (out / "rows").mkdir(parents=True, exist_ok=True)
     meshes, notes = load_meshes(cfg)
-    structures = [(k, k, cfg["accel_options"].get(k, {})) for k in cfg["accels"]]
-    structures += [(v["name"], v["kind"], v.get("options") or {}) for v in cfg["variants"]]
+    structures = structures_of(cfg)
+    structures += [(p, "peer", {}) for p in cfg["peers"]]
     rows = []
     rc = cfg["rays"]
     for mesh in meshes:
-        V, F = mesh["V"], mesh["F"]
+        F = mesh["F"]
         mesh_id = {
             "name": mesh["name"],
             "source": mesh["source"],
@@ -629,51 +837,56 @@ def main(argv=None):
             "n": len(F),
             "digest": hashlib.sha256(F[: 1 << 16].tobytes()).hexdigest(),
         }
-        rays = make_rays(V, int(rc["coherent_width"]), int(rc["incoherent"]), int(rc["seed"]))
-        rng = np.random.default_rng(int(rc["seed"]) + 1)
-        oracle_idx = {
-            k: rng.choice(len(v[0]), size=min(int(rc["oracle"]), len(v[0])), replace=False)
-            for k, v in rays.items()
-        }
-        todo = list(structures) + [("mitsuba", "peer", {})] * ("mitsuba" in cfg["peers"])
-        for name, kind, options in todo:
-            key = row_key(
-                mesh_id, name, kind, options, rc, cfg["render"], cfg["brute_max_triangles"]
-            )
+        mr = None  # rays and oracle answers, made when the first unfinished cell needs them
+        for name, kind, options in structures:
+            limit = cfg["max_triangles"].get(kind)
+            key = row_key(mesh_id, name, kind, options, rc, cfg["render"], limit)
             path = out / "rows" / f"{key}.json"
             if path.is_file():
                 rows.append(json.loads(path.read_text()))
                 print(f"[done] {mesh['name']:>16s} {name:>16s}", flush=True)
                 continue
-            if kind == "brute" and len(F) > cfg["brute_max_triangles"]:
-                row = {
-                    "mesh": mesh["name"],
-                    "structure": name,
-                    "kind": kind,
-                    "n_triangles": len(F),
-                    "skipped": f"brute force beyond {cfg['brute_max_triangles']} triangles",
-                }
-            elif kind == "peer":
-                row = run_peer_row(mesh, cfg, rays, oracle_idx)
+            attempt = path.with_suffix(".attempt")
+            if attempt.is_file():  # an earlier run died in this cell (e.g. killed for memory)
+                row = {**_peer_base(mesh, name), "kind": kind, "options": options,
+                       "skipped": f"an earlier run started this cell and died before finishing "
+                       f"(killed for memory?); delete {path} to retry"}  # fmt: skip
             else:
-                row = run_row(mesh, name, kind, options, cfg, rays, oracle_idx)
+                write_json(attempt, {"started": time.time(), "pid": os.getpid()})
+                if mr is None:
+                    mr = MeshRays(mesh, rc)
+                row = run_cell(mesh, name, kind, options, cfg, mr)
             if "note" in mesh:
                 row["mesh_note"] = mesh["note"]
             row["key"] = key
             row["load_avg"] = list(os.getloadavg())
             row["peak_rss_gib"] = peak_rss_gib()
             write_json(path, row)
+            attempt.unlink(missing_ok=True)
             rows.append(row)
             print(
                 f"[row ] {mesh['name']:>16s} {name:>16s} "
-                + " ".join(
-                    f"{k}={row[k]:.4g}"
-                    for k in ("build_s", "coherent_mrays_s", "incoherent_mrays_s", "render_s")
-                    if isinstance(row.get(k), float)
+                + (
+                    f"skipped: {row['skipped']}"
+                    if "skipped" in row
+                    else " ".join(
+                        f"{k}={row[k]:.4g}"
+                        for k in (
+                            "build_s",
+                            "coherent_mrays_s",
+                            "incoherent_mrays_s",
+                            "shadow_mrays_s",
+                            "coherent_tris_per_ray",
+                            "render_s",
+                        )
+                        if isinstance(row.get(k), float)
+                    )
                 ),
                 flush=True,
             )
-        del rays
+        del mr
+        del mesh["V"], mesh["F"]  # the next (bigger) mesh's cells run without this one
+    mark_agreement(rows)
     machine = {
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
@@ -684,13 +897,21 @@ def main(argv=None):
     }
     result = {
         "config": str(cfg_path),
-        "full": args.full,
+        "mode": run_mode or "default",
         "notes": notes,
         "machine": machine,
-        "meshes": [
-            {k: v for k, v in m.items() if k not in ("V", "F")} | {"n_triangles": len(m["F"])}
-            for m in meshes
-        ],
+        "settings": {
+            "rays": rc,
+            "render": cfg["render"],
+            "max_triangles": cfg["max_triangles"],
+            "counts_note": f"node/triangle tests per ray: host replay "
+            "(jaxray.accel.counting.traversal_counts) on a random subsample of "
+            f"{rc['counts']} rays of each set",
+            "peers_note": "mitsuba: llvm_ad_rgb ray_intersect/ray_test on its thread pool "
+            "(threads column), Cornell-box frame via jaxray.interop.to_mitsuba; embree: embreex, "
+            "one thread, one rtcIntersect1/rtcOccluded1 per ray; jaxray: all host devices",
+        },
+        "meshes": [{k: v for k, v in m.items() if k not in ("V", "F")} for m in meshes],
         "rows": rows,
     }
     if not args.skip_adaptive:
@@ -717,7 +938,8 @@ def main(argv=None):
     plot(rows, out)
     print(
         f"wrote {out}/structures.json, structures.csv, build_time.png, render_time.png, "
-        "vs_triangles.png" + (", adaptive.json" if not args.skip_adaptive else "")
+        "tests_per_ray.png, vs_triangles.png"
+        + (", adaptive.json" if not args.skip_adaptive else "")
     )
     return result
 
