@@ -71,14 +71,23 @@ def build_accel(vertices, faces, kind: str = "bvh", **options) -> AbstractAccel:
     return _BUILDERS[kind](vertices, faces, **options)
 
 
-def intersect(accel: AbstractAccel, origins, directions, tmax=None, active=None) -> Hits:
+def intersect(
+    accel: AbstractAccel, origins, directions, tmax=None, active=None, *, coherent=False
+) -> Hits:
     """Closest hits with ``0 < t < tmax`` (jittable; ``tmax`` None, scalar or (R,); inactive rays
-    miss and cost no traversal work). Inputs are treated as constants (``stop_gradient``)."""
+    miss and cost no traversal work). Inputs are treated as constants (``stop_gradient``).
+    ``coherent=True`` declares consecutive rays coherent (camera rays in pixel order): the binary
+    BVH then traverses packets of them together (``_packet.py``); the hits are the same."""
+    if coherent:
+        return accel.intersect_coherent(origins, directions, tmax, active)
     return accel.intersect(origins, directions, tmax, active)
 
 
-def occluded(accel: AbstractAccel, origins, directions, tmax, active=None):
-    """(R,) bool: any hit with ``0 < t < tmax``; False for inactive rays."""
+def occluded(accel: AbstractAccel, origins, directions, tmax, active=None, *, coherent=False):
+    """(R,) bool: any hit with ``0 < t < tmax``; False for inactive rays. ``coherent``: as for
+    ``intersect``."""
+    if coherent:
+        return accel.occluded_coherent(origins, directions, tmax, active)
     return accel.occluded(origins, directions, tmax, active)
 
 
@@ -95,25 +104,22 @@ def _broadcast_rays(origins, directions, tmax, active):
     return tm, act
 
 
-def intersect_sharded(accel, origins, directions, tmax=None, active=None) -> Hits:
-    """``intersect`` with the rays split over all devices (``map_batch``)."""
+def intersect_sharded(
+    accel, origins, directions, tmax=None, active=None, *, coherent=False
+) -> Hits:
+    """``intersect`` with the rays split over all devices (``map_batch``: contiguous blocks, so
+    coherent rays stay coherent)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
+    f = partial(intersect, coherent=coherent)
     if act is None:
-        return map_batch(
-            lambda a, o, d, t: a.intersect(o, d, t, None), accel, origins, directions, tm
-        )
-    return map_batch(
-        lambda a, o, d, t, m: a.intersect(o, d, t, m), accel, origins, directions, tm, act
-    )
+        return map_batch(lambda a, o, d, t: f(a, o, d, t, None), accel, origins, directions, tm)
+    return map_batch(lambda a, o, d, t, m: f(a, o, d, t, m), accel, origins, directions, tm, act)
 
 
-def occluded_sharded(accel, origins, directions, tmax, active=None):
+def occluded_sharded(accel, origins, directions, tmax, active=None, *, coherent=False):
     """``occluded`` with the rays split over all devices (``map_batch``)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
+    f = partial(occluded, coherent=coherent)
     if act is None:
-        return map_batch(
-            lambda a, o, d, t: a.occluded(o, d, t, None), accel, origins, directions, tm
-        )
-    return map_batch(
-        lambda a, o, d, t, m: a.occluded(o, d, t, m), accel, origins, directions, tm, act
-    )
+        return map_batch(lambda a, o, d, t: f(a, o, d, t, None), accel, origins, directions, tm)
+    return map_batch(lambda a, o, d, t, m: f(a, o, d, t, m), accel, origins, directions, tm, act)

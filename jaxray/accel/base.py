@@ -47,3 +47,12 @@ class AbstractAccel(eqx.Module):
     def occluded(
         self, origins: Float[Array, "R 3"], directions: Float[Array, "R 3"], tmax, active
     ) -> Bool[Array, " R"]: ...
+
+    def intersect_coherent(self, origins, directions, tmax, active) -> Hits:
+        """``intersect`` for rays whose consecutive entries are coherent (camera rays in pixel
+        order): same result; structures with a packet traversal override it."""
+        return self.intersect(origins, directions, tmax, active)
+
+    def occluded_coherent(self, origins, directions, tmax, active):
+        """``occluded`` for coherent consecutive rays (see ``intersect_coherent``)."""
+        return self.occluded(origins, directions, tmax, active)

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import _traverse
+from . import _packet, _traverse
 from .base import AbstractAccel, Hits
 
 
@@ -538,6 +538,9 @@ class BVH(AbstractAccel):
     stats: BuildStats = eqx.field(static=True)
     #: children per node: 2 (binary rows of 16 floats) or 4 / 8 (``collapse_wide`` rows)
     width: int = eqx.field(static=True, default=2)
+    #: rays per packet of ``intersect_coherent`` / ``occluded_coherent`` (``_packet.py``; < 2:
+    #: single rays); binary rows only
+    packet: int = eqx.field(static=True, default=8)
 
     @property
     def nbytes(self) -> int:
@@ -553,10 +556,25 @@ class BVH(AbstractAccel):
     def occluded(self, origins, directions, tmax, active):
         return _traverse.traverse(self, origins, directions, tmax, active, any_hit=True)
 
+    def intersect_coherent(self, origins, directions, tmax, active) -> Hits:
+        if self.width != 2 or self.packet < 2:
+            return self.intersect(origins, directions, tmax, active)
+        return _packet.traverse_packets(
+            self, origins, directions, tmax, active, any_hit=False, packet=self.packet
+        )
+
+    def occluded_coherent(self, origins, directions, tmax, active):
+        if self.width != 2 or self.packet < 2:
+            return self.occluded(origins, directions, tmax, active)
+        return _packet.traverse_packets(
+            self, origins, directions, tmax, active, any_hit=True, packet=self.packet
+        )
+
 
 def build_bvh(
     vertices, faces, *, leaf_size=4, bins=16, lanes=2048, steps=1, leaf_lanes=0, node_steps=None,
     width=2,
+    packet=8,
     build_threads=None,
 ) -> BVH:
     """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options.
@@ -588,4 +606,5 @@ def build_bvh(
         node_steps=int(node_steps),
         stats=BuildStats(stats),
         width=int(width),
+        packet=int(packet),
     )
