@@ -276,7 +276,7 @@ def traverse_packets(
     else:
         miss = jnp.stack([lax.bitcast_convert_type(jnp.array(jnp.inf, dt), idt), idt(-1), idt(0)])
         out0 = jnp.broadcast_to(miss, (NP, M, 3))
-    ln, _, iters, out = lax.while_loop(cond, body, (lanes0, jnp.int32(0), jnp.int32(0), out0))
+    _, _, iters, out = lax.while_loop(cond, body, (lanes0, jnp.int32(0), jnp.int32(0), out0))
     if any_hit:
         res = out.reshape(-1)[:R]
     else:
