@@ -92,7 +92,9 @@ def test_tmax_and_inactive_rays(bunny):
     _assert_same_hits(h, _single(acc, o, d, tmax, active, False))
     assert (np.asarray(h.prim)[~active] == -1).all()
     occ = _packets(acc, o, d, tmax, active, True, 8, None)
-    np.testing.assert_array_equal(np.asarray(occ), np.asarray(_single(acc, o, d, tmax, active, True)))
+    np.testing.assert_array_equal(
+        np.asarray(occ), np.asarray(_single(acc, o, d, tmax, active, True))
+    )
     np.testing.assert_array_equal(
         np.asarray(occ), np.asarray(occluded_brute(V, F, o, d, tmax)) & active
     )

@@ -49,7 +49,15 @@ class _Packets(NamedTuple):
 
 
 def traverse_packets(
-    bvh, origins, directions, tmax=None, active=None, *, any_hit=False, packet=8, lanes=None,
+    bvh,
+    origins,
+    directions,
+    tmax=None,
+    active=None,
+    *,
+    any_hit=False,
+    packet=8,
+    lanes=None,
     with_count=False,
 ):
     """Closest hit (``Hits``) or any hit ((R,) bool) of rays grouped in packets of ``packet``
@@ -156,8 +164,8 @@ def traverse_packets(
             tb_new = jnp.where(found, -jnp.inf, tb)
             tbest = ln.tbest.at[back].set(tb_new, mode="drop")
             prim = ln.prim.at[back].set(jnp.where(found, 0, g(ln.prim)), mode="drop")
-            all_done = jnp.zeros((P,), bool).at[back].set(
-                jnp.all(tb_new == -jnp.inf, axis=1), mode="drop"
+            all_done = (
+                jnp.zeros((P,), bool).at[back].set(jnp.all(tb_new == -jnp.inf, axis=1), mode="drop")
             )
             ln = pop(ln._replace(tbest=tbest, prim=prim), sel & ~all_done, DONE)
             return ln._replace(cur=jnp.where(all_done, DONE, ln.cur))
@@ -169,9 +177,7 @@ def traverse_packets(
             ok, t, _, _ = triangle_distance_soa(o, k, sv, tri(jj))
             tv = jnp.where(ok & (t < tmx) & (t <= tb) & valid(jj), t, jnp.inf)
             pj = jnp.where(tv < jnp.inf, pid[:, jj, None], BIG)
-            tmin, pmin, jmin = _lexmin(
-                (tmin, pmin, jmin), (tv, pj, jnp.full(shape, jj, jnp.int32))
-            )
+            tmin, pmin, jmin = _lexmin((tmin, pmin, jmin), (tv, pj, jnp.full(shape, jj, jnp.int32)))
         jsel = materialise(jmin)  # the winning slot only; the winner is re-tested alone
         hitk = jsel < L
 
