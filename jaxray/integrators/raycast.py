@@ -82,7 +82,7 @@ class RaycastIntegrator(eqx.Module):
         o, d, tmax = camera_rays(
             scene, key, sample_index, spp, jitter=self.jitter and self.mode in SHADING_MODES
         )
-        hits = intersect(scene.accel, o, d, tmax)
+        hits = intersect(scene.accel, o, d, tmax, coherent=True)  # camera rays, pixel order
         return shade(self, scene, o, d, hits)
 
 
@@ -142,8 +142,9 @@ def surface(scene: SceneArrays, hits: Hits) -> Surface:
 def albedo(scene: SceneArrays, mat: Int[Array, " N"]) -> Float[Array, "N 3"]:
     """Directional-hemispherical reflectance for ``wo`` along the normal (the albedo AOV)."""
     g = _ALBEDO_GRID
-    s = (np.stack(np.meshgrid(np.arange(g), np.arange(g), indexing="ij"), -1).reshape(-1, 2)
-         + 0.5) / g
+    s = (
+        np.stack(np.meshgrid(np.arange(g), np.arange(g), indexing="ij"), -1).reshape(-1, 2) + 0.5
+    ) / g
     grid = jnp.asarray(s, jnp.float32)
     wo = jnp.array([0.0, 0.0, 1.0], jnp.float32)
 
@@ -225,8 +226,10 @@ def _direct(integ, scene: SceneArrays, o, d, s: Surface):
     def one_light(total, light):
         lp, li, ln = light
         if integ.mode == "gouraud":
-            at_vertex = jax.vmap(jax.vmap(_local, (None, None, None, 0, 0, None, None, None, None)),
-                                 (0, None, None, 0, 0, 0, None, None, None))
+            at_vertex = jax.vmap(
+                jax.vmap(_local, (None, None, None, 0, 0, None, None, None, None)),
+                (0, None, None, 0, 0, 0, None, None, None),
+            )
             vals, _ = at_vertex(alb, ks, ex, verts, vn, wo, lp, li, ln)  # (N, 3 vertices, 3)
             value = jnp.einsum("nk,nkc->nc", s.bary, vals)
             wl = lp - s.p
@@ -240,8 +243,12 @@ def _direct(integ, scene: SceneArrays, o, d, s: Surface):
         if integ.shadows:
             so = jax.vmap(offset_origin)(s.p, ng, wl)
             lit = lit & ~occluded(
-                scene.accel, so, lp - so, jnp.full((n_rays,), 1.0 - SHADOW_EPSILON, o.dtype),
+                scene.accel,
+                so,
+                lp - so,
+                jnp.full((n_rays,), 1.0 - SHADOW_EPSILON, o.dtype),
                 active=lit,
+                coherent=True,  # from neighbouring pixels' points to one light
             )
         return total + jnp.where(lit[:, None], value, 0.0), None
 
@@ -268,7 +275,7 @@ def _aov_buffers(scene: SceneArrays) -> AOVBuffers:
     h, w = cam.height, cam.width
     idx = jnp.arange(h * w, dtype=jnp.int32)
     o, d, tmax = camera_rays(scene, jax.random.key(0), idx, 1, jitter=False)
-    hits = intersect(scene.accel, o, d, tmax)
+    hits = intersect(scene.accel, o, d, tmax, coherent=True)
     return aovs_from_hits(scene, o, d, hits)
 
 

@@ -98,7 +98,12 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
         width = beta.shape[0]
         m = width * n
         hits = intersect(
-            scene.accel, _flat(o, m), _flat(d, m), _flat(tmax, m), active=_flat(active, m)
+            scene.accel,
+            _flat(o, m),
+            _flat(d, m),
+            _flat(tmax, m),
+            active=_flat(active, m),
+            coherent=level == 0,  # camera rays in pixel order
         )
         hit = _flat(active, m) & (hits.prim >= 0)
         prim = jnp.maximum(hits.prim, 0)
@@ -138,8 +143,14 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
                 same_side = bs.wi[2] * wo_l[2] > 0
                 keep = (bs.pdf > 0) & (same_side == want_refl)
                 wi = to_world(bs.wi, s, t, ng)
-                children.append((offset_origin(p, ng, wi, extent), wi, jnp.where(keep, bs.pdf, 0.0)
-                                 * bs.weight, keep))
+                children.append(
+                    (
+                        offset_origin(p, ng, wi, extent),
+                        wi,
+                        jnp.where(keep, bs.pdf, 0.0) * bs.weight,
+                        keep,
+                    )
+                )
             return f * li, ok, so, y - so, children
 
         direct, ok, so, sd, children = jax.vmap(shade)(p, ng, wo, mat, u, extent)
