@@ -26,6 +26,7 @@ import platform
 import sys
 import tempfile
 import time
+from functools import partial
 
 import numpy as np
 
@@ -188,12 +189,14 @@ def main(argv=None):
         res["machine"]["mitsuba_threads_traversal"] = peer.thread_count()
     rays = make_rays(V, width=int(np.sqrt(args.rays)), n_incoherent=args.rays)
     f_int = jax.jit(intersect_sharded)
+    f_coh = jax.jit(partial(intersect_sharded, coherent=True))
     f_occ = jax.jit(occluded_sharded)
     k = args.oracle_rays
     for name in ("coherent", "incoherent"):
         o, d = rays[name]
         oj, dj = jnp.asarray(o), jnp.asarray(d)
-        jt, jc, h = time_jax(f_int, bvh, oj, dj, clock=clock)
+        # camera rays in pixel order: jaxray's packet traversal (as its integrators use for them)
+        jt, jc, h = time_jax(f_coh if name == "coherent" else f_int, bvh, oj, dj, clock=clock)
         mt, m_t, m_p = peer.time_intersect(scene, o, d)
         if args.cpu_time:
             mt = mitsuba_cpu_time(scene, o, d)
@@ -212,6 +215,13 @@ def main(argv=None):
             "vs_mitsuba": agreement(ht, hp, m_t, m_p),
             "vs_brute_subset": agreement(ht[sub], hp[sub], np.asarray(b.t), np.asarray(b.prim)),
         }
+        if name == "coherent":
+            st1, _, h1 = time_jax(f_int, bvh, oj, dj, clock=clock)
+            res[name]["traversal"] = f"packets of {bvh.packet} rays"
+            res[name]["jaxray_single_ray_mrays_s"] = len(o) / st1 / 1e6
+            res[name]["packets_equal_single_ray"] = bool(
+                np.array_equal(np.asarray(h1.prim), hp) and np.array_equal(np.asarray(h1.t), ht)
+            )
     o, d, tm = rays["shadow"]
     tm_j = jnp.asarray(tm * (1 - 1e-4))
     jt, jc, occ = time_jax(f_occ, bvh, jnp.asarray(o), jnp.asarray(d), tm_j, clock=clock)

@@ -81,6 +81,16 @@ def traversal_section(data) -> str:
             }
         )
     out.append(_table(rows, [(k, k) for k in rows[0]]))
+    coh = data["coherent"]
+    if "traversal" in coh:
+        out += [
+            "",
+            f"Coherent (camera) rays use jaxray's packet traversal ({coh['traversal']}, "
+            "`intersect(..., coherent=True)`, as its integrators do for camera rays); the single-ray "
+            f"loop on the same rays: {coh['jaxray_single_ray_mrays_s']:.2f} Mrays/s "
+            f"(same hits: {coh['packets_equal_single_ray']}). Incoherent and shadow rays use the "
+            "single-ray loop.",
+        ]
     builds = [("bunny", data["build"])]
     if "build_subdivided" in data and "jaxray_s" in data["build_subdivided"]:
         builds.append(("bunny subdivided", data["build_subdivided"]))
