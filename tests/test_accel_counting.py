@@ -34,11 +34,22 @@ def rays(mesh):
     return o, d, intersect_brute(v, f, o, d)
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_counts_bounds(mesh, rays, kind):
+# hbvh: the default cost model puts some nodes in sphere mode on this round mesh; the lanes
+# model puts every node in "both" mode
+CASES = [(k, {}) for k in KINDS] + [("hbvh", {"cost_model": "lanes"})]
+
+
+@pytest.mark.parametrize(("kind", "options"), CASES)
+def test_counts_bounds(mesh, rays, kind, options):
     v, f = mesh
     o, d, brute = rays
-    accel = build_accel(v, f, kind=kind, lanes=64)
+    accel = build_accel(v, f, kind=kind, lanes=64, **options)
+    if kind == "hbvh":
+        modes = accel.stats["mode_counts"]
+        if options:
+            assert modes["both"] > 0 and modes["box"] == modes["sphere"] == 0
+        else:
+            assert modes["sphere"] > 0
     c = traversal_counts(accel, v, f, o, d)
     hit = np.asarray(brute.prim) >= 0
     assert 0.2 < hit.mean() < 0.95
@@ -52,7 +63,7 @@ def test_counts_bounds(mesh, rays, kind):
         assert (c["box"] == width * c["inner"]).all()
         assert (c["sphere"] == 0).all() and (c["plane"] == 0).all()
     elif kind == "hbvh":  # two children per visit, each by box, sphere or both
-        assert (c["plane"] == 0).all()
+        assert (c["plane"] == 0).all() and (c["sphere"] > 0).any()
         assert (2 * c["inner"] <= c["box"] + c["sphere"]).all()
         assert (c["box"] + c["sphere"] <= 4 * c["inner"]).all()
     elif kind == "octree":
@@ -78,8 +89,10 @@ def test_counts_bounds(mesh, rays, kind):
 def test_wide_rows_visit_fewer_nodes(mesh):
     v, f = mesh
     o, d = _rays(v, 300, 1)
-    n = {k: traversal_counts(build_accel(v, f, kind=k, lanes=64), v, f, o, d)["inner"].mean()
-         for k in ("bvh", "bvh4", "bvh8")}
+    n = {
+        k: traversal_counts(build_accel(v, f, kind=k, lanes=64), v, f, o, d)["inner"].mean()
+        for k in ("bvh", "bvh4", "bvh8")
+    }
     assert n["bvh8"] < n["bvh4"] < n["bvh"]
 
 
