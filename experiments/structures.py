@@ -498,7 +498,8 @@ def run_row(mesh, name, kind, options, cfg, mr: MeshRays):
     return row
 
 
-def _peer_base(mesh, name):
+def _row_base(mesh, name):
+    """The fields every row of a (mesh, structure) cell starts with (peers and skipped cells too)."""
     return {
         "mesh": mesh["name"],
         "structure": name,
@@ -518,14 +519,14 @@ def run_mitsuba_row(mesh, cfg, mr: MeshRays):
 
         mi, dr = peer.load()
     except (ImportError, SystemExit, RuntimeError, OSError) as e:
-        return {**_peer_base(mesh, "mitsuba"), "skipped": f"mitsuba unavailable: {e}"}
+        return {**_row_base(mesh, "mitsuba"), "skipped": f"mitsuba unavailable: {e}"}
     from jaxray.interop import to_mitsuba
 
     V, F = mesh["V"], mesh["F"]
     scene, b1 = peer.build_scene(V, F)
     del scene
     scene, b2 = peer.build_scene(V, F)
-    row = {**_peer_base(mesh, "mitsuba"), "build_s": min(b1, b2), "threads": peer.thread_count()}
+    row = {**_row_base(mesh, "mitsuba"), "build_s": min(b1, b2), "threads": peer.thread_count()}
     reps = cfg["rays"]["reps"]
     agree = {}
     for set_name in RAY_SETS:
@@ -562,7 +563,7 @@ def run_embree_row(mesh, cfg, mr: MeshRays):
         import embreex  # noqa: F401
         from _peers import embree_intersect, embree_scene
     except ImportError as e:
-        return {**_peer_base(mesh, "embree"), "skipped": f"embreex unavailable: {e}"}
+        return {**_row_base(mesh, "embree"), "skipped": f"embreex unavailable: {e}"}
     V, F = mesh["V"], mesh["F"]
     one = mr.rays["coherent"]
     builds = []
@@ -571,7 +572,7 @@ def run_embree_row(mesh, cfg, mr: MeshRays):
         scene = embree_scene(V, F)
         embree_intersect(scene, one[0][:1], one[1][:1])  # commits the scene: builds its BVH
         builds.append(time.perf_counter() - t0)
-    row = {**_peer_base(mesh, "embree"), "build_s": min(builds), "threads": 1}
+    row = {**_row_base(mesh, "embree"), "build_s": min(builds), "threads": 1}
     agree = {}
     for set_name in RAY_SETS:
         r = mr.rays[set_name]
@@ -796,7 +797,7 @@ def run_cell(mesh, name, kind, options, cfg, mr: MeshRays) -> dict:
     n = mesh["n_triangles"]
     limit = cfg["max_triangles"].get(kind)
     if limit is not None and n > limit:
-        return {**_peer_base(mesh, name), "kind": kind, "options": options,
+        return {**_row_base(mesh, name), "kind": kind, "options": options,
                 "skipped": f"{kind} not run beyond max_triangles={limit:,} (memory / time "
                 f"budget of the config), this mesh has {n:,}"}  # fmt: skip
     try:
@@ -805,7 +806,7 @@ def run_cell(mesh, name, kind, options, cfg, mr: MeshRays) -> dict:
         return run_row(mesh, name, kind, options, cfg, mr)
     except MemoryError as e:
         gc.collect()
-        return {**_peer_base(mesh, name), "kind": kind, "options": options,
+        return {**_row_base(mesh, name), "kind": kind, "options": options,
                 "skipped": f"out of memory: {type(e).__name__}: {e}"}  # fmt: skip
 
 
@@ -848,7 +849,7 @@ def main(argv=None):
                 continue
             attempt = path.with_suffix(".attempt")
             if attempt.is_file():  # an earlier run died in this cell (e.g. killed for memory)
-                row = {**_peer_base(mesh, name), "kind": kind, "options": options,
+                row = {**_row_base(mesh, name), "kind": kind, "options": options,
                        "skipped": f"an earlier run started this cell and died before finishing "
                        f"(killed for memory?); delete {path} to retry"}  # fmt: skip
             else:
