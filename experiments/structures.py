@@ -13,7 +13,8 @@ subdivision, named ``<base>-sub<k>`` and saying so in ``mesh_note``) and each st
 * build: time, ``nbytes`` and bytes/triangle, the structure's statistics (SAH cost, HBVH
   tightness and hierarchy cost next to the plain BVH's, ...), peak RSS after the build;
 * traversal: Mrays/s for coherent camera rays, incoherent rays and shadow rays (best of ``reps``,
-  compile reported apart), all host devices (``intersect_sharded``);
+  compile reported apart), all host devices (``intersect_sharded``; camera rays with
+  ``coherent=True``: packets for the binary BVH);
 * node and triangle tests per ray (``jaxray.accel.counting.traversal_counts``, a host replay of
   the traversal, on a random subsample of ``rays.counts`` rays of every set);
 * agreement with the brute-force oracle on a sample of every ray set (closest-hit face ids,
@@ -56,6 +57,7 @@ import platform
 import resource
 import sys
 import time
+from functools import partial
 
 import numpy as np
 
@@ -329,6 +331,8 @@ def _timed(fn, *args, reps):
 
 
 _F_INT = jax.jit(intersect_sharded)
+#: camera rays in pixel order: the packet traversal where the structure has one (binary BVH)
+_F_COH = jax.jit(partial(intersect_sharded, coherent=True))
 _F_OCC = jax.jit(occluded_sharded)
 
 
@@ -417,7 +421,7 @@ def _traversal(row, acc, mr: MeshRays, rc):
     agree, counts = {}, {}
     for set_name in RAY_SETS:
         r = mr.rays[set_name]
-        fn = _F_OCC if set_name == "shadow" else _F_INT
+        fn = {"shadow": _F_OCC, "coherent": _F_COH}.get(set_name, _F_INT)
         t, comp, out = _timed(fn, acc, *(jnp.asarray(x) for x in r), reps=rc["reps"])
         row[f"{set_name}_mrays_s"] = len(r[0]) / t / 1e6
         row[f"{set_name}_compile_s"] = comp
