@@ -78,10 +78,14 @@ def test_mirror_shows_the_directly_viewed_scene():
         return Camera(to_world=shp.lookat((0, 0, z), (0, 0, target_z), (0, 1, 0)), fov=50.0,
                       width=32, height=32, near_clip=0.01, far_clip=100.0)
 
-    # One ray through each pixel centre: the left-right flip maps pixel centres onto each other.
-    direct = image(scene_of(shapes, materials, camera(-1.0, 0.0), [light], whitted(2, False),
-                            spp=1))
     mirror = quad([(-6, -6, 0), (6, -6, 0), (6, 6, 0), (-6, 6, 0)])  # front +z
+    # The direct view has a mirror too, behind its camera, where no ray of the image reaches it:
+    # the same scene structure as the mirrored one, so its render and the one-bounce-short one
+    # below share one compiled program.
+    behind = quad([(-6, -6, -2), (6, -6, -2), (6, 6, -2), (-6, 6, -2)])  # front +z, z < camera's
+    # One ray through each pixel centre: the left-right flip maps pixel centres onto each other.
+    direct = image(scene_of(shapes + [("mirror", behind, "mirror", None)], materials,
+                            camera(-1.0, 0.0), [light], whitted(2, False), spp=1))
     mirrored = image(scene_of(shapes + [("mirror", mirror, "mirror", None)], materials,
                               camera(1.0, 0.0), [light], whitted(3, False), spp=1))
     expected = 0.9 * direct[:, ::-1]
@@ -94,7 +98,7 @@ def test_mirror_shows_the_directly_viewed_scene():
     # One bounce short, the mirror shows nothing lit (only direct light of what it reflects
     # would need a third segment).
     short = image(scene_of(shapes + [("mirror", mirror, "mirror", None)], materials,
-                           camera(1.0, 0.0), [light], whitted(2), spp=1))
+                           camera(1.0, 0.0), [light], whitted(2, False), spp=1))
     assert short.max() == 0
 
 
@@ -140,15 +144,20 @@ def test_total_internal_reflection(theta_deg):
     top = quad([(-big, -big, 1), (big, -big, 1), (big, big, 1), (-big, big, 1)])
     x_e = 0.75 * np.tan(theta)  # the ray reflected at z = 1 reaches x_e at z = 0.75
     emitter = quad([(x_e, -big, 0.55), (x_e, -big, 0.95), (x_e, big, 0.95), (x_e, big, 0.55)])
+    # A second glass quad far below, out of every ray's way, and max depth 5 (the emitter is
+    # black: its branch ends there, deeper levels add nothing): the glass slab's scene structure,
+    # so both tests share one compiled program.
+    far = quad([(-big, -big, -30), (-big, big, -30), (big, big, -30), (big, -big, -30)])
     start = np.array([0.0, 0.0, 0.5])
     target = start + np.array([np.sin(theta), 0.0, np.cos(theta)])
     cam = Camera(type="orthographic", to_world=shp.lookat(tuple(start), tuple(target), (0, 1, 0)),
                  scale=0.005, width=4, height=4, near_clip=0.001, far_clip=100.0)
     scene = scene_of(
-        [("top", top, "glass", None), ("emitter", emitter, "black", (le,) * 3)],
+        [("top", top, "glass", None), ("far", far, "glass", None),
+         ("emitter", emitter, "black", (le,) * 3)],
         {"glass": Material("dielectric", params=(("eta", eta),)),
          "black": Material(reflectance=0.0)},
-        cam, integrator=whitted(3), spp=1,
+        cam, integrator=whitted(5), spp=1,
     )
     img = image(scene)
     f = fresnel(np.cos(theta), 1.0 / eta)  # from inside: relative IOR 1/eta
