@@ -217,12 +217,14 @@ class BruteForce(AbstractAccel):
                     jmin = jnp.where(take, jj, jmin)
                 # one int per ray leaves the chain (materialised by a scatter); the winner is then
                 # re-tested alone: same function, same inputs, so t is bit-identical
-                jsel = jnp.full((B + 1,), U, jnp.int32).at[jnp.arange(B)].set(jmin)[:B]
+                jsel = _materialise(jmin)
                 hit = jsel < U
                 win = [[_select([cs[jj][q][x] for jj in range(U)], jsel) for x in range(3)]
                        for q in range(3)]
                 ok, t, _, _ = distance_from_projected(*win, zero)
-                t = jnp.where(hit & ok, t, jnp.inf)
+                # materialised too (a scatter), or each of the three updates below re-selects
+                # the winner's corners and recomputes its edge functions
+                t = _materialise(jnp.where(hit & ok, t, jnp.inf))
                 p = jnp.where(hit, _select([bid[jj] for jj in range(U)], jsel), big)
                 better = (t < tb) | ((t == tb) & (p < pb))
                 return (
@@ -273,6 +275,12 @@ def _partition(act, size: int):
     return perm, n_active
 
 
+def _materialise(x):
+    """``x`` (B,), written to memory: a scatter into a fresh buffer is a fusion boundary, so XLA
+    computes ``x`` once instead of fusing its producer into each consumer."""
+    return jnp.zeros((x.shape[0] + 1,), x.dtype).at[jnp.arange(x.shape[0])].set(x)[:-1]
+
+
 def _select(values, j):
     """``values[j]`` for a list of (B,) arrays or scalars and (B,) indices ``j``, by selects."""
     out = jnp.broadcast_to(values[0], j.shape)
@@ -282,9 +290,11 @@ def _select(values, j):
 
 
 def build_brute(vertices, faces, *, block: int = 256, unroll: int = 8) -> BruteForce:
-    """Host build of :class:`BruteForce` (drops zero-area faces, like the BVH; keeps only the
-    vertices the remaining faces use). ``block``: rays per block; ``unroll``: triangles tested per
-    loop iteration (the face count is padded to a multiple of it with triangles that never hit)."""
+    """Host build of :class:`BruteForce` (drops zero-area faces, like the BVH; keeps one vertex per
+    distinct position the remaining faces use: a mesh that repeats a corner for each face, such as
+    a box with per-face normals, is projected once per corner, and the projections, hence the hits,
+    are the same bits). ``block``: rays per block; ``unroll``: triangles tested per loop iteration
+    (the face count is padded to a multiple of it with triangles that never hit)."""
     t0 = time.perf_counter()
     vertices = np.asarray(vertices)
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
@@ -295,9 +305,13 @@ def build_brute(vertices, faces, *, block: int = 256, unroll: int = 8) -> BruteF
         )
     keep = np.nonzero(valid_faces(vertices, faces))[0]
     n = len(keep)
-    used, corner = np.unique(faces[keep].reshape(-1), return_inverse=True)
+    corners = np.ascontiguousarray(vertices.astype(dt)[faces[keep].reshape(-1)])
+    # welded by bit pattern (not by ==, which would merge -0.0 and 0.0)
+    bits = corners.view(np.dtype(f"u{corners.itemsize}"))
+    _, first, corner = np.unique(bits, axis=0, return_index=True, return_inverse=True)
+    used = corners[first]
     verts = np.zeros((3, max(len(used), 1)), dt)
-    verts[:, : len(used)] = vertices.astype(dt)[used].T
+    verts[:, : len(used)] = used.T
     F = max(1, -(-n // unroll)) * unroll
     fc = np.zeros((3, F), np.int32)
     fc[:, :n] = corner.reshape(n, 3).T
