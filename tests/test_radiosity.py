@@ -109,11 +109,12 @@ def test_cornell_box_agrees_with_path_tracer_at_patch_resolution(cbox32):
 
 
 def test_gouraud_display_interpolates_patch_values(cbox32):
-    """The interpolated display is finite, non-negative and keeps the flat display's mean."""
-    flat = jaxray.render(cbox32.replace(integrator=radiosity(subdivisions=2, jitter=False,
+    """The interpolated display is finite, non-negative and keeps the flat display's mean. The
+    flat render is the path-tracer comparison's (same settings: its compiled program is reused)."""
+    flat = jaxray.render(cbox32.replace(integrator=radiosity(subdivisions=4, jitter=False,
                                                              display="flat")),
                          spp=1, progress=False).image
-    smooth = jaxray.render(cbox32.replace(integrator=radiosity(subdivisions=2, jitter=False)),
+    smooth = jaxray.render(cbox32.replace(integrator=radiosity(subdivisions=4, jitter=False)),
                            spp=1, progress=False).image
     assert np.isfinite(smooth).all()
     assert smooth.min() >= 0 and not np.array_equal(smooth, flat)
