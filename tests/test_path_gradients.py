@@ -63,20 +63,27 @@ def smooth_case(request):
     return _setup(max_depth=5, rr_depth=5, lanes=request.param)
 
 
-def test_gradient_is_finite_under_debug_nans(smooth_case):
+@pytest.fixture(scope="module")
+def smooth_gradient(smooth_case):
+    """Mean radiance, non-finite count and reverse-mode gradient, computed once under
+    ``jax_debug_nans`` (one compiled program for the two tests below)."""
     r0, f = smooth_case
     with debug_nans():
         (value, bad), grad = jax.jit(jax.value_and_grad(f, has_aux=True))(r0)
-    grad = np.asarray(grad)
+    return value, bad, np.asarray(grad)
+
+
+def test_gradient_is_finite_under_debug_nans(smooth_gradient):
+    value, bad, grad = smooth_gradient
     assert int(bad) == 0 and np.isfinite(float(value)) and float(value) > 0
     assert np.all(np.isfinite(grad))
     # the box and the walls reflect visible light: positive gradient for each of their channels
     assert np.all(grad[:4] > 0)
 
 
-def test_gradient_matches_central_finite_difference(smooth_case):
+def test_gradient_matches_central_finite_difference(smooth_case, smooth_gradient):
     r0, f = smooth_case
-    grad = np.asarray(jax.jit(jax.grad(lambda r: f(r)[0]))(r0))
+    grad = smooth_gradient[2]
     h = 1e-3
     eye = jnp.eye(r0.size, dtype=r0.dtype).reshape(r0.size, *r0.shape) * h
     value = jax.jit(jax.vmap(lambda e: f(r0 + e)[0]))
