@@ -87,7 +87,7 @@ def test_rasterised_depth_and_prim_equal_raycast(name):
 
 def test_zbuffer_integrator_images_equal_raycast():
     """Same images through ``render``: depth AOV and shaded (Phong, shadow rays), pixel centres."""
-    scene = ball("perspective", res=24)
+    scene = ball("perspective")  # the resolution of the test above: its programs are reused
     prim = np.asarray(aov_buffers(scene).prim)
     for mode in ("depth", "phong"):
         img = {}
