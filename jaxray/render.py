@@ -153,7 +153,8 @@ def _build_pass(integrator, arrays: SceneArrays, spp_pass: int, num_devices: int
             arrays, key = rep
             return integrator.radiance(arrays, key, idx, spp_pass)
 
-        radiance, bad = map_batch(kernel, (arrays, key), idx, num_devices=num_devices)
+        radiance, bad = map_batch(kernel, (arrays, key), idx, num_devices=num_devices,
+                                  interleave=True)
         pixel_sum = radiance.reshape(h * w, spp_pass, 3).sum(axis=1)
         return pixel_sum.reshape(h, w, 3), jnp.sum(bad)
 
