@@ -14,6 +14,9 @@ fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
    (both children's boxes + refs), test both boxes; both hit -> go near, push far; one -> go there;
    none -> pop.
 
+When the queue is empty and at most a quarter of the lanes still hold a ray, those lanes are
+compacted into a pool a quarter the size, which runs the same steps to the end (the drain).
+
 What XLA:CPU taught us (profiled with ``jax.profiler``; see ``experiments/bench_traversal.py``):
 
 * gathers cost ~1 ns per gathered element, so work that only a few lanes need (leaf tests, ray
@@ -168,7 +171,11 @@ def traverse(
     # ~35% of the lanes idle (measured, incoherent rays); 2K: +12% (incoherent) and +20%
     # (shadow) rays/s, 4K: slower again (one thread, CPU time, same run)
     KR = int(min(P, 2 * K))
-    lane_ix = jnp.arange(P)
+    # the drain: once the queue is empty and at most P2 lanes still hold a ray, they move to a
+    # pool of P2 lanes (a step costs ~ its lane count, idle lanes included). Measured on 131k
+    # bunny rays (one device's share; one thread, CPU time, same run): +4-7% incoherent, +3-9%
+    # shadow rays/s with P/4; P/2, P/8 and P/16 gained less
+    P2 = P // 4 if P >= 256 else P
     leaf_mask = (1 << bvh.leaf_bits) - 1
     nodes, tris = bvh.nodes, bvh.tris
 
@@ -186,10 +193,12 @@ def traverse(
         )
         perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
 
-    def leaf_phase(ln: _Lanes):
+    def leaf_phase(ln: _Lanes, K: int):
         # Only a few lanes sit at a leaf in any step (measured ~5-15%), and gathers cost ~1 ns per
         # element on XLA:CPU, so leaf lanes are compacted into K slots (static) first; lanes that
         # do not get a slot keep their leaf for the next step.
+        P = ln.rid.shape[0]
+        lane_ix = jnp.arange(P)
         is_leaf = ln.cur < 0
         rank = jnp.cumsum(is_leaf, dtype=jnp.int32) - 1
         sel = is_leaf & (rank < K)
@@ -255,8 +264,10 @@ def traverse(
         )
         return pop(ln, sel, DONE)
 
-    def refill(st: _State):
+    def refill(st: _State, KR: int):
         ln = st.lanes
+        P = ln.rid.shape[0]
+        lane_ix = jnp.arange(P)
         fin = ln.cur == DONE
         write = fin & (ln.rid >= 0)
         widx = jnp.where(write, ln.rid, R)
@@ -314,22 +325,17 @@ def traverse(
     W = getattr(bvh, "width", 2)
     if node_phase is None:
         node_phase = binary_node_phase if W == 2 else wide_node_phase
-    ctx = NodeCtx(nodes, n_inner, lane_ix, S, W, idt, far_scale(nodes.dtype))
-
-    def step(st: _State):
-        st = st._replace(lanes=leaf_phase(st.lanes))
-        st = refill(st)
-        for _ in range(bvh.node_steps):
-            st = st._replace(lanes=node_phase(st.lanes, ctx))
-        return st
-
-    def body(st):
+    def body(st, K, KR):
+        ctx = NodeCtx(nodes, n_inner, jnp.arange(st.lanes.rid.shape[0]), S, W, idt, far_scale(dt))
         for _ in range(bvh.steps):
-            st = step(st)
+            st = st._replace(lanes=leaf_phase(st.lanes, K))
+            st = refill(st, KR)
+            for _ in range(bvh.node_steps):
+                st = st._replace(lanes=node_phase(st.lanes, ctx))
         return st._replace(iters=st.iters + 1)
 
-    def cond(st):
-        return jnp.any(st.lanes.rid >= 0) | (st.head < n_active)
+    def n_live(st):
+        return jnp.sum(st.lanes.rid >= 0, dtype=jnp.int32)
 
     zf = jnp.zeros((P,), dt)
     lanes0 = _Lanes(
@@ -355,7 +361,23 @@ def traverse(
     else:  # a miss, which inactive rays keep (t = inf bit-cast, prim -1, row 0)
         miss = jnp.stack([lax.bitcast_convert_type(jnp.array(jnp.inf, dt), idt), idt(-1), idt(0)])
         out0 = jnp.broadcast_to(miss, (R, 3))
-    st = lax.while_loop(cond, body, _State(lanes0, jnp.int32(0), jnp.int32(0), out0))
+    st = _State(lanes0, jnp.int32(0), jnp.int32(0), out0)
+    drain = P2 if P2 < P else 0  # live lanes left to the drain
+    st = lax.while_loop(
+        lambda st: (st.head < n_active) | (n_live(st) > drain), lambda st: body(st, K, KR), st
+    )
+    if P2 < P:  # the drain: the (<= P2) live lanes, compacted, in a pool of P2
+        keep = st.lanes.rid >= 0
+        slot = jnp.where(keep, jnp.cumsum(keep, dtype=jnp.int32) - 1, P2)
+        src = jnp.full((P2,), P, jnp.int32).at[slot].set(jnp.arange(P, dtype=jnp.int32), mode="drop")
+        idle = src == P
+        take = lambda a: a.at[jnp.minimum(src, P - 1)].get(mode="promise_in_bounds")
+        ln = jax.tree.map(take, st.lanes)
+        ln = ln._replace(rid=jnp.where(idle, -1, ln.rid), cur=jnp.where(idle, DONE, ln.cur))
+        K2 = max(1, K * P2 // P)
+        st = lax.while_loop(
+            lambda st: n_live(st) > 0, lambda st: body(st, K2, 1), st._replace(lanes=ln)
+        )
     if any_hit:
         out = st.out
     else:
