@@ -23,14 +23,17 @@ def _pad_leading(x, multiple: int):
     return jnp.pad(x, widths, mode="edge")
 
 
-def _deal(x, n_dev: int):
-    """Rows ``d, d + n_dev, d + 2 n_dev, ...`` first for each ``d`` in turn (len divisible)."""
-    return jnp.swapaxes(x.reshape((-1, n_dev) + x.shape[1:]), 0, 1).reshape(x.shape)
+def _deal(x, n_dev: int, block: int = 1):
+    """Blocks of ``block`` rows dealt round robin: blocks ``d, d + n_dev, ...`` first for each ``d``
+    in turn (length divisible by ``n_dev * block``)."""
+    y = x.reshape((-1, n_dev, block) + x.shape[1:])
+    return jnp.swapaxes(y, 0, 1).reshape(x.shape)
 
 
-def _undeal(x, n_dev: int):
+def _undeal(x, n_dev: int, block: int = 1):
     """Inverse of :func:`_deal`."""
-    return jnp.swapaxes(x.reshape((n_dev, -1) + x.shape[1:]), 0, 1).reshape(x.shape)
+    y = x.reshape((n_dev, -1, block) + x.shape[1:])
+    return jnp.swapaxes(y, 0, 1).reshape(x.shape)
 
 
 def map_batch(
@@ -38,7 +41,7 @@ def map_batch(
     replicated: Any,
     *batched: Any,
     num_devices: int | None = None,
-    interleave: bool = False,
+    interleave: bool | int = False,
 ):
     """Run ``fn(replicated, *batched)`` with every leaf of ``batched`` split along axis 0 over devices.
 
@@ -50,16 +53,18 @@ def map_batch(
     ``d``-th contiguous block (the output is put back in row order). For batches whose cost varies
     smoothly along the batch (camera samples in pixel order: the top of a Cornell box image costs
     ~6% more than the bottom), so that every device gets the same share of the work and none
-    waits for the other at the end.
+    waits for the other at the end. An int ``interleave`` deals blocks of that many rows (keeps
+    runs of consecutive rows together, e.g. ray packets).
     """
     devs = devices()[: num_devices or None]
     n_dev = len(devs)
     if n_dev == 1:
         return fn(replicated, *batched)
     n = jax.tree_util.tree_leaves(batched)[0].shape[0]
-    padded = jax.tree_util.tree_map(lambda x: _pad_leading(x, n_dev), batched)
-    if interleave:
-        padded = jax.tree_util.tree_map(lambda x: _deal(x, n_dev), padded)
+    block = int(interleave)  # True -> rows one by one
+    padded = jax.tree_util.tree_map(lambda x: _pad_leading(x, n_dev * max(block, 1)), batched)
+    if block:
+        padded = jax.tree_util.tree_map(lambda x: _deal(x, n_dev, block), padded)
     mesh = Mesh(np.array(devs), ("batch",))
     rep_spec = jax.tree_util.tree_map(lambda _: P(), replicated)
     bat_spec = jax.tree_util.tree_map(lambda _: P("batch"), padded)
@@ -70,6 +75,6 @@ def map_batch(
         out_specs=P("batch"),
         check_vma=False,
     )(replicated, *padded)
-    if interleave:
-        out = jax.tree_util.tree_map(lambda x: _undeal(x, n_dev), out)
+    if block:
+        out = jax.tree_util.tree_map(lambda x: _undeal(x, n_dev, block), out)
     return jax.tree_util.tree_map(lambda x: x[:n], out)

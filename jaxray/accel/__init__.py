@@ -42,6 +42,8 @@ _BUILDERS = {
 #: Triangle count up to which ``kind="auto"`` picks ``brute`` (measured on the Cornell box, 38
 #: triangles: brute ~2.3x the BVH's path-tracing samples/s; the BVH wins from a few hundred).
 AUTO_BRUTE_MAX_TRIANGLES = 64
+#: Rays per block dealt round robin to the devices by ``intersect_sharded(coherent=True)``.
+COHERENT_BLOCK = 64
 #: Names ``build_accel(kind=...)`` and the scene formats' ``accel:`` accept.
 ACCEL_KINDS = tuple(sorted(_BUILDERS)) + ("auto",)
 
@@ -107,19 +109,30 @@ def _broadcast_rays(origins, directions, tmax, active):
 def intersect_sharded(
     accel, origins, directions, tmax=None, active=None, *, coherent=False
 ) -> Hits:
-    """``intersect`` with the rays split over all devices (``map_batch``: contiguous blocks, so
-    coherent rays stay coherent)."""
+    """``intersect`` with the rays split over all devices (``map_batch``). Coherent rays are dealt
+    to the devices in blocks of ``COHERENT_BLOCK`` (an image's halves differ in cost: the bunny's
+    512^2 camera rays, 1.5x; blocks keep the packets' rays together)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
     f = partial(intersect, coherent=coherent)
+    deal = COHERENT_BLOCK if coherent else False
     if act is None:
-        return map_batch(lambda a, o, d, t: f(a, o, d, t, None), accel, origins, directions, tm)
-    return map_batch(lambda a, o, d, t, m: f(a, o, d, t, m), accel, origins, directions, tm, act)
+        return map_batch(
+            lambda a, o, d, t: f(a, o, d, t, None), accel, origins, directions, tm, interleave=deal
+        )
+    return map_batch(
+        lambda a, o, d, t, m: f(a, o, d, t, m), accel, origins, directions, tm, act, interleave=deal
+    )
 
 
 def occluded_sharded(accel, origins, directions, tmax, active=None, *, coherent=False):
     """``occluded`` with the rays split over all devices (``map_batch``)."""
     tm, act = _broadcast_rays(origins, directions, tmax, active)
     f = partial(occluded, coherent=coherent)
+    deal = COHERENT_BLOCK if coherent else False
     if act is None:
-        return map_batch(lambda a, o, d, t: f(a, o, d, t, None), accel, origins, directions, tm)
-    return map_batch(lambda a, o, d, t, m: f(a, o, d, t, m), accel, origins, directions, tm, act)
+        return map_batch(
+            lambda a, o, d, t: f(a, o, d, t, None), accel, origins, directions, tm, interleave=deal
+        )
+    return map_batch(
+        lambda a, o, d, t, m: f(a, o, d, t, m), accel, origins, directions, tm, act, interleave=deal
+    )
