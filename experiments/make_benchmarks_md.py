@@ -195,8 +195,12 @@ def materials_section(data) -> str:
             ("jaxray_samples_per_s", "jaxray samples/s"),
             ("mitsuba_samples_per_s", "Mitsuba samples/s"), ("speed_ratio", "jaxray / Mitsuba"),
             ("jaxray_psnr", "jaxray PSNR dB"), ("mitsuba_psnr", "Mitsuba PSNR dB"),
-            ("psnr_gap_db", "gap dB"), ("psnr_gap_stderr_db", "gap s.e. dB"), ("seeds", "seeds"),
+            ("psnr_gap_db", "gap dB"), ("psnr_gap_stderr_db", "gap s.e. dB"),
+            ("noise_gap_db", "noise gap dB"), ("noise_gap_stderr_db", "noise gap s.e. dB"),
+            ("noise_gap_per_pixel_db", "per-pixel noise gap dB"),
+            ("jaxray_mitsuba_z2", "mean-image z2"), ("seeds", "seeds"),
             ("jaxray_compile_s", "jaxray compile s")]
+    cols = [c for c in cols if any(c[0] in r for r in data["rows"])]
     return "\n".join([
         "## Path tracing the bunny in the Cornell box, per material, vs Mitsuba 3 (llvm_ad_rgb)",
         "",
@@ -207,6 +211,14 @@ def materials_section(data) -> str:
         "to Mitsuba with `jaxray.interop.to_mitsuba`.",
         "",
         _table(data["rows"], cols),
+        "",
+        "At 64 spp about 90% of the MSE sits in the ~140 pixels that partly see the light (each "
+        "sample hits it or not), so one render's PSNR spreads ~1.4 dB in either renderer and the "
+        "gap's s.e. comes from the per-pixel variances (`experiments/_noise.py`). The noise gap "
+        "compares the two renderers' variances, estimated from 16 pass images per render (jackknife "
+        "s.e.); the per-pixel noise gap is the mean log ratio of per-pixel variances, which a few "
+        "bright samples cannot swing; z2 is the mean squared difference of the two mean images in "
+        "units of their noise (1 = same expectation).",
     ])
 
 
