@@ -20,13 +20,15 @@ RESULTS = ROOT / "results"
 #: (script, arguments) in the order they are run by --run.
 BENCHMARKS = [
     ("experiments/bench_traversal.py", ["--out", "results/traversal.json"]),
-    ("experiments/bench_pathtrace.py", ["--out", "results/pathtrace.json"]),
-    ("experiments/bench_materials.py", ["--out", "results/materials.json"]),
+    ("experiments/bench_pathtrace.py", ["--out", "results/pathtrace.json", "--seeds", "4"]),
+    ("experiments/bench_materials.py", ["--out", "results/materials.json", "--ref-spp", "4096"]),
     ("experiments/bench_sharding.py", ["--out", "results"]),
     ("experiments/bench_features.py", ["--out", "results/features.json"]),
     ("experiments/bench_spatial.py", ["--out", "results"]),
     ("experiments/bench_zbuffer.py", ["--out", "results/zbuffer.json"]),
-    ("experiments/bench_path_cpu.py", ["--out", "results/path_cpu.json", "--res", "128",
+    # 256^2: Mitsuba's CPU time per sample includes a per-render cost (0.55 us at 128^2 x 2 spp,
+    # 0.44 at 256^2 x 16)
+    ("experiments/bench_path_cpu.py", ["--out", "results/path_cpu.json", "--res", "256",
                                        "--spp", "2"]),
     ("experiments/bench_runner.py", ["--res", "256", "--spp", "160", "--out", "results"]),
     ("experiments/stress.py", ["--out", "results"]),
