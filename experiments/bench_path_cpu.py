@@ -1,10 +1,11 @@
 """CPU time per path-traced sample, jaxray against Mitsuba 3 (llvm_ad_rgb), one pinned thread each.
 
 Wall-clock throughput is meaningless on a loaded machine; the CPU time of one single-threaded
-process is not. Run pinned to one core with XLA's multi-threading off, e.g.
+process is not. The script pins itself to one core (the last it may use) with XLA's
+multi-threading off and one host device, before JAX starts (settings given in the environment
+win):
 
-    XLA_FLAGS=--xla_cpu_multi_thread_eigen=false JAXRAY_HOST_DEVICES=1 taskset -c 0 \\
-        python experiments/bench_path_cpu.py --out results/path_cpu.json
+    python experiments/bench_path_cpu.py --out results/path_cpu.json --res 256 --spp 2
 
 For each scene (``cbox``: ``cornell/mitsuba3_cbox/cbox-rgb.xml`` with the brute-force accel;
 ``bunny-<material>``: ``configs/scenes/bunny-in-box.yaml`` with the materials of
@@ -18,9 +19,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+os.environ.setdefault("JAXRAY_HOST_DEVICES", "1")
+if hasattr(os, "sched_setaffinity"):
+    os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
 
 import jax
 from _peers import import_mitsuba

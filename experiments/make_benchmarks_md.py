@@ -35,6 +35,12 @@ BENCHMARKS = [
 ]
 
 
+def _command(name: str) -> str:
+    """The command ``--run`` uses for ``experiments/NAME.py``."""
+    script, extra = next(b for b in BENCHMARKS if b[0] == f"experiments/{name}.py")
+    return " ".join(["python", script, *extra])
+
+
 def _load(name: str):
     path = RESULTS / name
     return json.loads(path.read_text()) if path.is_file() else None
@@ -58,7 +64,7 @@ def traversal_section(data) -> str:
     out = [
         "## Ray traversal: jaxray BVH vs Mitsuba 3 `scene.ray_intersect` (llvm_ad_rgb)",
         "",
-        "Command: `python experiments/bench_traversal.py --out results/traversal.json`",
+        f"Command: `{_command('bench_traversal')}`",
         "",
         f"Mesh: `{Path(data['mesh']['path']).name}` ({data['mesh']['n_triangles']:,} triangles); "
         f"jaxray on {len(m['jax_devices'])} host devices, Mitsuba on "
@@ -117,7 +123,7 @@ def pathtrace_section(data) -> str:
     out = [
         "## Path tracing `cbox-rgb.xml`: jaxray vs Mitsuba 3 (llvm_ad_rgb)",
         "",
-        "Command: `python experiments/bench_pathtrace.py --out results/pathtrace.json`",
+        f"Command: `{_command('bench_pathtrace')}`",
         "",
         f"{data['resolution']}x{data['resolution']}, max depth {data['max_depth']}, reference: "
         f"{data['reference']['renderer']} at {data['reference']['spp']} spp; jaxray on "
@@ -153,7 +159,7 @@ def features_section(data) -> str:
         [
             "## Compiling only the BSDF kinds a scene uses",
             "",
-            "Command: `python experiments/bench_features.py --out results/features.json`",
+            f"Command: `{_command('bench_features')}`",
             "",
             f"Cornell box {data['resolution']}x{data['resolution']}, {data['spp']} spp; the second "
             "row adds one hidden triangle of every other BSDF kind (same image: relMSE "
@@ -206,7 +212,7 @@ def materials_section(data) -> str:
     return "\n".join([
         "## Path tracing the bunny in the Cornell box, per material, vs Mitsuba 3 (llvm_ad_rgb)",
         "",
-        "Command: `python experiments/bench_materials.py --out results/materials.json`",
+        f"Command: `{_command('bench_materials')}`",
         "",
         f"{data['scene']}, {data['resolution']}², max depth {data['max_depth']}; reference: "
         f"{data['reference']['renderer']} at {data['reference']['spp']} spp; the scene is exported "
@@ -229,7 +235,7 @@ def sharding_section(data) -> str:
     return "\n".join([
         "## Both cores: 1 vs 2 host devices",
         "",
-        "Command: `python experiments/bench_sharding.py --out results`",
+        f"Command: `{_command('bench_sharding')}`",
         "",
         f"`{data['scene']}` {data['resolution']}², {data['spp']} spp, accel `{data['accel']}`: "
         f"{float(sps['1']) / 1e6:.3f} vs {float(sps['2']) / 1e6:.3f} Msamples/s, "
@@ -252,7 +258,7 @@ def spatial_section(data) -> str:
     return "\n".join([
         "## Spatial subdivisions against the BVH (bunny)",
         "",
-        "Command: `python experiments/bench_spatial.py --out results`",
+        f"Command: `{_command('bench_spatial')}`",
         "",
         _table(rows, _scalar_columns(rows)),
     ])
@@ -334,7 +340,7 @@ def zbuffer_section(data) -> str:
     return "\n".join([
         "## Z-buffer rasterisation vs ray-cast primary visibility",
         "",
-        "Command: `python experiments/bench_zbuffer.py --out results/zbuffer.json`",
+        f"Command: `{_command('bench_zbuffer')}`",
         "",
         _table(data["rows"], _scalar_columns(data["rows"])),
     ])
@@ -344,8 +350,8 @@ def path_cpu_section(data) -> str:
     return "\n".join([
         "## Path tracing, one core each: CPU time per sample",
         "",
-        "Command: `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false JAXRAY_HOST_DEVICES=1 taskset -c 1 "
-        "python experiments/bench_path_cpu.py --out results/path_cpu.json --res 128 --spp 2`",
+        f"Command: `{_command('bench_path_cpu')}` (pins itself to one core, one device, XLA "
+        "multi-threading off)",
         "",
         f"Both renderers in one process, one thread each ({data['timing']}); robust to machine "
         "load. `cbox` is `cbox-rgb.xml` (brute-force accel), `bunny-*` the bunny in the Cornell "
