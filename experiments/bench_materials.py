@@ -118,9 +118,10 @@ def main(argv=None) -> int:
         for spp in args.spp:
             if spp % PASSES:
                 raise SystemExit(f"--spp {spp}: expected a multiple of {PASSES}")
-            mi.render(mscene, spp=spp, seed=1000 + spp)  # warm-up: traces and compiles the kernel
+            # warm-up: traces and compiles the kernel; .numpy() waits for Dr.Jit's lazy evaluation
+            mi.render(mscene, spp=spp, seed=1000 + spp).numpy()
             t0 = time.perf_counter()
-            mi.render(mscene, spp=spp, seed=spp)
+            mi.render(mscene, spp=spp, seed=spp).numpy()
             m_s = time.perf_counter() - t0
             clear_compile_cache()
             r = jaxray.render(scene, spp=spp, seed=spp, progress=False)  # timed, default passes
