@@ -422,3 +422,17 @@ def test_yaml_anchors_and_merge_keys(tmp_path):
         ("rectangle0", "white", (1.0, 1.0, 1.0)),
         ("second", "grey", (1.0, 1.0, 1.0)),
     ]
+
+
+def test_rotation_about_a_tiny_axis():
+    """The axis's direction is what counts: a tiny axis (its norm underflows in float64) rotates
+    like the unit one; only an all-zero or non-finite axis is refused."""
+    np.testing.assert_array_equal(
+        shp.rotate([0.0, 8.8e-296, 0.0], 90.0), shp.rotate([0, 1, 0], 90.0)
+    )
+    np.testing.assert_allclose(
+        shp.rotate([0, 1, 0], 90.0)[:3, :3] @ [1, 0, 0], [0, 0, -1], atol=1e-15
+    )
+    for bad in ([0.0, 0.0, 0.0], [np.nan, 1.0, 0.0], [np.inf, 0.0, 0.0]):
+        with pytest.raises(SceneError, match="rotation axis"):
+            shp.rotate(bad, 10.0)

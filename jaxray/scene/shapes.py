@@ -29,10 +29,11 @@ def scale(v) -> np.ndarray:
 def rotate(axis, angle_deg: float) -> np.ndarray:
     """Right-handed rotation by ``angle_deg`` degrees about ``axis`` (Mitsuba's ``rotate``)."""
     a = np.asarray(axis, np.float64)
-    n = np.linalg.norm(a)
-    if not np.isfinite(n) or n == 0.0:
+    big = np.max(np.abs(a)) if a.size else 0.0
+    if not np.isfinite(big) or big == 0.0:
         raise SceneError(f"rotation axis {a.tolist()} has zero length")
-    x, y, z = a / n
+    a = a / big  # (the norm of a tiny axis such as (0, 1e-296, 0) underflows to 0)
+    x, y, z = a / np.linalg.norm(a)
     t = np.deg2rad(angle_deg)
     c, s = np.cos(t), np.sin(t)
     C = 1.0 - c
