@@ -30,7 +30,7 @@ from jax import lax
 
 from ..geometry.aabb import far_scale, intersect_aabb_soa, slab_ray
 from ..geometry.triangle import ray_frame, triangle_distance_soa
-from ._traverse import _finish, _lexmin, _prepare, leaf_code, pop
+from ._traverse import _finish, _lexmin, _prepare, active_first, compact_slots, leaf_code, pop
 
 
 class _Packets(NamedTuple):
@@ -99,14 +99,7 @@ def traverse_packets(
         n_active = jnp.int32(NP)
         perm = jnp.arange(NP, dtype=jnp.int32)
     else:
-        pact = jnp.any(tm_p > -jnp.inf, axis=1).astype(jnp.int32)
-        n_active = jnp.sum(pact, dtype=jnp.int32)
-        pos = jnp.where(
-            pact > 0,
-            jnp.cumsum(pact, dtype=jnp.int32) - 1,
-            n_active + jnp.cumsum(1 - pact, dtype=jnp.int32) - 1,
-        )
-        perm = jnp.zeros((NP,), jnp.int32).at[pos].set(jnp.arange(NP, dtype=jnp.int32))
+        perm, n_active = active_first(jnp.any(tm_p > -jnp.inf, axis=1))
 
     def materialise(x):
         """Break XLA:CPU's re-fusion of a chain into each consumer (see ``_traverse``)."""
@@ -135,15 +128,8 @@ def traverse_packets(
         return pop(ln, none, DONE)
 
     def leaf_phase(ln: _Packets):
-        is_leaf = ln.cur < 0
-        rank = jnp.cumsum(is_leaf, dtype=jnp.int32) - 1
-        sel = is_leaf & (rank < K)
-        slot_lane = (
-            jnp.zeros((K,), jnp.int32)
-            .at[jnp.where(sel, rank, K)]
-            .set(lane_ix.astype(jnp.int32), mode="drop")
-        )
-        live = jnp.arange(K) < jnp.minimum(jnp.sum(is_leaf, dtype=jnp.int32), K)
+        slot_lane, sel, n_sel = compact_slots(ln.cur < 0, K)
+        live = jnp.arange(K) < n_sel
         g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
         code = jnp.where(live, leaf_code(g(ln.cur), dt), 0)
         start = code >> bvh.leaf_bits
@@ -218,14 +204,7 @@ def traverse_packets(
                 -1,
             )
             out = out.at[widx].set(res, mode="drop")
-        rank = jnp.cumsum(fin, dtype=jnp.int32) - 1
-        n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - head), 0, KR)
-        take = fin & (rank < n_take)
-        slot_lane = (
-            jnp.zeros((KR,), jnp.int32)
-            .at[jnp.where(take, rank, KR)]
-            .set(lane_ix.astype(jnp.int32), mode="drop")
-        )
+        slot_lane, _, n_take = compact_slots(fin, KR, jnp.clip(n_active - head, 0, KR))
         idx = jnp.where(jnp.arange(KR) < n_take, slot_lane, P)
         pid_s = perm.at[jnp.clip(head + jnp.arange(KR), 0, NP - 1)].get(mode="promise_in_bounds")
         o = o_p.at[pid_s].get(mode="promise_in_bounds").reshape(KR * M, 3)

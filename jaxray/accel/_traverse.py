@@ -179,35 +179,19 @@ def traverse(
     leaf_mask = (1 << bvh.leaf_bits) - 1
     nodes, tris = bvh.nodes, bvh.tris
 
-    # stable compaction of the active rays to the front of the queue: O(R) cumsum + scatter
+    # the active rays, in order, at the front of the queue
     if active is None:  # (no cumsum over a constant: XLA would constant-fold it, slowly)
         n_active = jnp.int32(R)
         perm = jnp.arange(R, dtype=jnp.int32)
     else:
-        a32 = act.astype(jnp.int32)
-        n_active = jnp.sum(a32, dtype=jnp.int32)
-        pos = jnp.where(
-            act,
-            jnp.cumsum(a32, dtype=jnp.int32) - 1,
-            n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1,
-        )
-        perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
+        perm, n_active = active_first(act)
 
     def leaf_phase(ln: _Lanes, K: int):
         # Only a few lanes sit at a leaf in any step (measured ~5-15%), and gathers cost ~1 ns per
         # element on XLA:CPU, so leaf lanes are compacted into K slots (static) first; lanes that
         # do not get a slot keep their leaf for the next step.
         P = ln.rid.shape[0]
-        lane_ix = jnp.arange(P)
-        is_leaf = ln.cur < 0
-        rank = jnp.cumsum(is_leaf, dtype=jnp.int32) - 1
-        sel = is_leaf & (rank < K)
-        slot_lane = (
-            jnp.zeros((K,), jnp.int32)
-            .at[jnp.where(sel, rank, K)]
-            .set(lane_ix.astype(jnp.int32), mode="drop")
-        )
-        n_sel = jnp.minimum(jnp.sum(is_leaf, dtype=jnp.int32), K)
+        slot_lane, sel, n_sel = compact_slots(ln.cur < 0, K)
         live = jnp.arange(K) < n_sel
         g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
         cur = g(ln.cur)
@@ -267,7 +251,6 @@ def traverse(
     def refill(st: _State, KR: int):
         ln = st.lanes
         P = ln.rid.shape[0]
-        lane_ix = jnp.arange(P)
         fin = ln.cur == DONE
         write = fin & (ln.rid >= 0)
         widx = jnp.where(write, ln.rid, R)
@@ -286,14 +269,7 @@ def traverse(
             out = st.out.at[widx].set(res, mode="drop")
         # new rays for at most KR finished lanes per step (compacted: the gathers and ray setup
         # run on KR slots, not on every lane); the others stay idle until the next step
-        rank = jnp.cumsum(fin, dtype=jnp.int32) - 1
-        n_take = jnp.clip(jnp.minimum(jnp.sum(fin, dtype=jnp.int32), n_active - st.head), 0, KR)
-        take = fin & (rank < n_take)
-        slot_lane = (
-            jnp.zeros((KR,), jnp.int32)
-            .at[jnp.where(take, rank, KR)]
-            .set(lane_ix.astype(jnp.int32), mode="drop")
-        )
+        slot_lane, _, n_take = compact_slots(fin, KR, jnp.clip(n_active - st.head, 0, KR))
         live = jnp.arange(KR) < n_take
         idx = jnp.where(live, slot_lane, P)
         rid_s = perm.at[jnp.clip(st.head + jnp.arange(KR), 0, R - 1)].get(mode="promise_in_bounds")
@@ -325,6 +301,7 @@ def traverse(
     W = getattr(bvh, "width", 2)
     if node_phase is None:
         node_phase = binary_node_phase if W == 2 else wide_node_phase
+
     def body(st, K, KR):
         ctx = NodeCtx(nodes, n_inner, jnp.arange(st.lanes.rid.shape[0]), S, W, idt, far_scale(dt))
         for _ in range(bvh.steps):
@@ -367,12 +344,9 @@ def traverse(
         lambda st: (st.head < n_active) | (n_live(st) > drain), lambda st: body(st, K, KR), st
     )
     if P2 < P:  # the drain: the (<= P2) live lanes, compacted, in a pool of P2
-        keep = st.lanes.rid >= 0
-        slot = jnp.where(keep, jnp.cumsum(keep, dtype=jnp.int32) - 1, P2)
-        src = jnp.full((P2,), P, jnp.int32).at[slot].set(jnp.arange(P, dtype=jnp.int32), mode="drop")
-        idle = src == P
-        take = lambda a: a.at[jnp.minimum(src, P - 1)].get(mode="promise_in_bounds")
-        ln = jax.tree.map(take, st.lanes)
+        src, _, n_keep = compact_slots(st.lanes.rid >= 0, P2)
+        idle = jnp.arange(P2) >= n_keep
+        ln = jax.tree.map(lambda a: a.at[src].get(mode="promise_in_bounds"), st.lanes)
         ln = ln._replace(rid=jnp.where(idle, -1, ln.rid), cur=jnp.where(idle, DONE, ln.cur))
         K2 = max(1, K * P2 // P)
         st = lax.while_loop(
@@ -384,6 +358,34 @@ def traverse(
         t = lax.bitcast_convert_type(st.out[:, 0], dt)
         out = _finish(tris, o_all, d_all, t, st.out[:, 1].astype(jnp.int32), st.out[:, 2])
     return (out, st.iters) if with_count else out
+
+
+def compact_slots(mask, n_slots: int, limit=None):
+    """The first lanes of ``mask`` in ``n_slots`` slots (a prefix sum and one scatter):
+    ``(slot_lane, taken, n)``, the lane of each slot (0 past ``n``), the lanes that got one, and
+    ``n = min(mask.sum(), limit)`` (``limit`` defaults to ``n_slots``)."""
+    rank = jnp.cumsum(mask, dtype=jnp.int32) - 1
+    n = jnp.minimum(jnp.sum(mask, dtype=jnp.int32), n_slots if limit is None else limit)
+    taken = mask & (rank < n)
+    lanes = jnp.arange(mask.shape[0], dtype=jnp.int32)
+    slot_lane = (
+        jnp.zeros((n_slots,), jnp.int32).at[jnp.where(taken, rank, n_slots)].set(lanes, mode="drop")
+    )
+    return slot_lane, taken, n
+
+
+def active_first(act):
+    """Stable permutation that puts the ``act`` entries first, and their count (prefix sums and one
+    scatter, O(R))."""
+    a32 = act.astype(jnp.int32)
+    n_active = jnp.sum(a32, dtype=jnp.int32)
+    pos = jnp.where(
+        act,
+        jnp.cumsum(a32, dtype=jnp.int32) - 1,
+        n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1,
+    )
+    R = act.shape[0]
+    return jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32)), n_active
 
 
 def pop(ln: _Lanes, mask, done):
