@@ -50,7 +50,7 @@ from jaxtyping import Array, Float, Int
 from ..geometry.aabb import far_scale, slab_ray
 from ..geometry.triangle import ray_frame, triangle_distance_soa
 from . import _traverse
-from ._traverse import _finish, _lexmin, _prepare, _select_slot
+from ._traverse import _finish, _lexmin, _prepare, _select_slot, active_first
 from .base import AbstractAccel, Hits
 from .bvh import BuildStats, _capacity, _float_dtype, _int_for, valid_faces
 
@@ -489,14 +489,7 @@ def traverse_tree(
         n_active = jnp.int32(R)
         perm = jnp.arange(R, dtype=jnp.int32)
     else:
-        a32 = act.astype(jnp.int32)
-        n_active = jnp.sum(a32, dtype=jnp.int32)
-        pos = jnp.where(
-            act,
-            jnp.cumsum(a32, dtype=jnp.int32) - 1,
-            n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1,
-        )
-        perm = jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32))
+        perm, n_active = active_first(act)
 
     def limit(ln):
         return ln.tbest * scale  # any-hit: tbest stays the ray's tmax
