@@ -30,7 +30,16 @@ from jax import lax
 
 from ..geometry.aabb import far_scale, intersect_aabb_soa, slab_ray
 from ..geometry.triangle import ray_frame, triangle_distance_soa
-from ._traverse import _finish, _lexmin, _prepare, active_first, compact_slots, leaf_code, pop
+from ._traverse import (
+    _finish,
+    _lexmin,
+    _prepare,
+    active_first,
+    compact_slots,
+    leaf_code,
+    materialise,
+    pop,
+)
 
 
 class _Packets(NamedTuple):
@@ -100,11 +109,6 @@ def traverse_packets(
         perm = jnp.arange(NP, dtype=jnp.int32)
     else:
         perm, n_active = active_first(jnp.any(tm_p > -jnp.inf, axis=1))
-
-    def materialise(x):
-        """Break XLA:CPU's re-fusion of a chain into each consumer (see ``_traverse``)."""
-        n = x.shape[0]
-        return jnp.zeros((n + 1,) + x.shape[1:], x.dtype).at[jnp.arange(n)].set(x)[:n]
 
     def node_phase(ln: _Packets):
         is_inner = (ln.cur >= 0) & (ln.cur < n_inner)

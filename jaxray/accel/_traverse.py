@@ -374,6 +374,13 @@ def compact_slots(mask, n_slots: int, limit=None):
     return slot_lane, taken, n
 
 
+def materialise(x):
+    """``x`` written to memory: a scatter into a fresh buffer is a fusion boundary, so XLA:CPU
+    computes ``x`` once instead of fusing its producer into each of its consumers."""
+    n = x.shape[0]
+    return jnp.zeros((n + 1,) + x.shape[1:], x.dtype).at[jnp.arange(n)].set(x)[:n]
+
+
 def active_first(act):
     """Stable permutation that puts the ``act`` entries first, and their count (prefix sums and one
     scatter, O(R))."""

@@ -19,6 +19,7 @@ from ..geometry.triangle import (
     ray_frame,
     triangle_distance,
 )
+from ._traverse import materialise
 from .base import AbstractAccel, Hits
 from .bvh import BuildStats, _float_dtype, valid_faces
 
@@ -217,14 +218,14 @@ class BruteForce(AbstractAccel):
                     jmin = jnp.where(take, jj, jmin)
                 # one int per ray leaves the chain (materialised by a scatter); the winner is then
                 # re-tested alone: same function, same inputs, so t is bit-identical
-                jsel = _materialise(jmin)
+                jsel = materialise(jmin)
                 hit = jsel < U
                 win = [[_select([cs[jj][q][x] for jj in range(U)], jsel) for x in range(3)]
                        for q in range(3)]
                 ok, t, _, _ = distance_from_projected(*win, zero)
                 # materialised too (a scatter), or each of the three updates below re-selects
                 # the winner's corners and recomputes its edge functions
-                t = _materialise(jnp.where(hit & ok, t, jnp.inf))
+                t = materialise(jnp.where(hit & ok, t, jnp.inf))
                 p = jnp.where(hit, _select([bid[jj] for jj in range(U)], jsel), big)
                 better = (t < tb) | ((t == tb) & (p < pb))
                 return (
@@ -273,12 +274,6 @@ def _partition(act, size: int):
     perm = jnp.full((size,), R, jnp.int32).at[pos].set(
         jnp.arange(R, dtype=jnp.int32), unique_indices=True)
     return perm, n_active
-
-
-def _materialise(x):
-    """``x`` (B,), written to memory: a scatter into a fresh buffer is a fusion boundary, so XLA
-    computes ``x`` once instead of fusing its producer into each consumer."""
-    return jnp.zeros((x.shape[0] + 1,), x.dtype).at[jnp.arange(x.shape[0])].set(x)[:-1]
 
 
 def _select(values, j):
