@@ -35,14 +35,12 @@ Layout: ``nodes`` (n_rows, 8) float: ``n (3), c, below_ref, above_ref, 0, 0``: t
 
 import time
 
-import equinox as eqx
 import numpy as np
 from jax import lax
-from jaxtyping import Array, Float, Int
 
-from .base import AbstractAccel, Hits
-from .bvh import BuildStats, _int_for
+from .bvh import _int_for
 from .kdtree import (
+    TreeAccel,
     TreeBuilder,
     _finish_stats,
     _half_area,
@@ -51,7 +49,6 @@ from .kdtree import (
     prepare_triangles,
     seg_argmin,
     sweep_events,
-    traverse_tree,
 )
 
 
@@ -320,33 +317,11 @@ def bsp_children(rec, ln, tlim, idt, empty):
     )
 
 
-class BSP(AbstractAccel):
-    """BSP tree with arbitrary split planes (module docstring). ``build_accel(v, f, "bsp")``.
+class BSP(TreeAccel):
+    """BSP tree with arbitrary split planes (module docstring). ``build_accel(v, f, "bsp")``;
+    fields: :class:`~jaxray.accel.kdtree.TreeAccel` (``nodes`` rows of 8)."""
 
-    Static fields as :class:`~jaxray.accel.kdtree.KDTree`.
-    """
-
-    nodes: Float[Array, "n_rows 8"]
-    tris: Float[Array, "n_refs_padded 10"]
-    bounds: Float[Array, "2 3"]
-    root: Int[Array, "1"]
-    leaf_size: int = eqx.field(static=True)
-    leaf_bits: int = eqx.field(static=True)
-    stack_size: int = eqx.field(static=True)
-    lanes: int = eqx.field(static=True)
-    leaf_lanes: int = eqx.field(static=True)
-    node_steps: int = eqx.field(static=True)
-    stats: BuildStats = eqx.field(static=True)
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.nodes.nbytes + self.tris.nbytes + self.bounds.nbytes + self.root.nbytes)
-
-    def intersect(self, origins, directions, tmax=None, active=None) -> Hits:
-        return traverse_tree(self, bsp_children, origins, directions, tmax, active)
-
-    def occluded(self, origins, directions, tmax, active=None):
-        return traverse_tree(self, bsp_children, origins, directions, tmax, active, any_hit=True)
+    children = staticmethod(bsp_children)
 
 
 def build_bsp(

@@ -38,7 +38,8 @@ found and resolved by the smallest face id, exactly like the brute-force oracle.
 """
 
 import time
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -720,15 +721,17 @@ class _State(NamedTuple):
     out_uv: jax.Array
 
 
-class KDTree(AbstractAccel):
-    """SAH kd-tree (module docstring: build, layout, traversal). ``build_accel(v, f, "kdtree")``.
+class TreeAccel(AbstractAccel):
+    """The arrays and settings of a tree traversed by :func:`traverse_tree` (kd-tree, BSP,
+    octree); a subclass names its node visit (``children``, a ``staticmethod``) and whether the
+    visit reads the interval's end (``with_t1``).
 
     Static: ``leaf_size`` (triangles tested per leaf step), ``leaf_bits``, ``stack_size`` (max depth
     + 2, measured at build: the stack cannot overflow), ``lanes``, ``leaf_lanes`` (0 = lanes // 4),
     ``node_steps``; ``stats`` is a :class:`~jaxray.accel.bvh.BuildStats` dict.
     """
 
-    nodes: Float[Array, "n_rows 4"]
+    nodes: Float[Array, "n_rows width"]
     tris: Float[Array, "n_refs_padded 10"]
     bounds: Float[Array, "2 3"]
     root: Int[Array, "1"]
@@ -740,15 +743,30 @@ class KDTree(AbstractAccel):
     node_steps: int = eqx.field(static=True)
     stats: BuildStats = eqx.field(static=True)
 
+    children: ClassVar[Callable[..., list[Child]]]
+    with_t1: ClassVar[bool] = True
+
     @property
     def nbytes(self) -> int:
         return int(self.nodes.nbytes + self.tris.nbytes + self.bounds.nbytes + self.root.nbytes)
 
     def intersect(self, origins, directions, tmax=None, active=None) -> Hits:
-        return traverse_tree(self, kd_children, origins, directions, tmax, active)
+        return traverse_tree(
+            self, self.children, origins, directions, tmax, active, with_t1=self.with_t1
+        )
 
     def occluded(self, origins, directions, tmax, active=None):
-        return traverse_tree(self, kd_children, origins, directions, tmax, active, any_hit=True)
+        return traverse_tree(
+            self, self.children, origins, directions, tmax, active, any_hit=True,
+            with_t1=self.with_t1,
+        )  # fmt: skip
+
+
+class KDTree(TreeAccel):
+    """SAH kd-tree (module docstring: build, layout, traversal). ``build_accel(v, f, "kdtree")``;
+    fields: :class:`TreeAccel` (``nodes`` rows of 4)."""
+
+    children = staticmethod(kd_children)
 
 
 def make_accel(cls, arrs, *, leaf_size, lanes, leaf_lanes, node_steps):

@@ -23,21 +23,18 @@ visited, ``m`` the sign bits of the direction (a valid front-to-back order for a
 
 import time
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jaxtyping import Array, Float, Int
 
-from .base import AbstractAccel, Hits
-from .bvh import BuildStats, _int_for
+from .bvh import _int_for
 from .kdtree import (
     Child,
+    TreeAccel,
     TreeBuilder,
     _finish_stats,
     make_accel,
     prepare_triangles,
-    traverse_tree,
 )
 
 
@@ -196,37 +193,13 @@ def octree_children(rec, ln, tlim, idt, empty):
     return kids
 
 
-class Octree(AbstractAccel):
-    """Linear octree (module docstring). ``build_accel(v, f, "octree")``.
+class Octree(TreeAccel):
+    """Linear octree (module docstring). ``build_accel(v, f, "octree")``; fields:
+    :class:`~jaxray.accel.kdtree.TreeAccel` (``nodes`` rows of 12; ``stack_size`` = 7 max depth
+    + 2); the octants are box-tested, so the stack holds no interval ends."""
 
-    Static fields as :class:`~jaxray.accel.kdtree.KDTree` (``stack_size`` = 7 max depth + 2).
-    """
-
-    nodes: Float[Array, "n_rows 12"]
-    tris: Float[Array, "n_refs_padded 10"]
-    bounds: Float[Array, "2 3"]
-    root: Int[Array, "1"]
-    leaf_size: int = eqx.field(static=True)
-    leaf_bits: int = eqx.field(static=True)
-    stack_size: int = eqx.field(static=True)
-    lanes: int = eqx.field(static=True)
-    leaf_lanes: int = eqx.field(static=True)
-    node_steps: int = eqx.field(static=True)
-    stats: BuildStats = eqx.field(static=True)
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.nodes.nbytes + self.tris.nbytes + self.bounds.nbytes + self.root.nbytes)
-
-    def intersect(self, origins, directions, tmax=None, active=None) -> Hits:
-        return traverse_tree(
-            self, octree_children, origins, directions, tmax, active, with_t1=False
-        )
-
-    def occluded(self, origins, directions, tmax, active=None):
-        return traverse_tree(
-            self, octree_children, origins, directions, tmax, active, any_hit=True, with_t1=False
-        )
+    children = staticmethod(octree_children)
+    with_t1 = False
 
 
 def build_octree(
