@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from jaxray._errors import ConfigError
@@ -41,3 +42,34 @@ def with_integrator(scene, type_: str, max_depth: int, spp_per_pass: int = 1, pa
 
 def error_metrics(img, ref) -> dict:
     return {"mse": mse(img, ref), "psnr": psnr(img, ref), "relmse": relmse(img, ref)}
+
+
+def _unit(v):
+    return (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
+
+
+def benchmark_rays(V, width: int, n_incoherent: int, seed: int = 0) -> dict:
+    """The traversal benchmarks' three ray sets for a mesh with vertices ``V`` (float32 arrays):
+    ``coherent``, ``width**2`` pinhole rays looking down -z with the image plane fitted to the
+    bounding box; ``incoherent``, origins uniform in the bounding sphere and uniform directions;
+    ``shadow``, from those origins to a point light above the mesh (``tmax`` 1e-4 short of it)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = V.min(0), V.max(0)
+    c = (lo + hi) / 2
+    r = float(np.linalg.norm(V - c, axis=1).max())
+    half = (hi - lo) / 2
+    dist = 3.0 * float(max(half[0], half[1]))
+    eye = c + np.array([0.0, 0.0, dist + half[2]])
+    px = (np.arange(width) + 0.5) / width * 2 - 1
+    ys, xs = np.meshgrid(-px, px, indexing="ij")
+    dc = np.stack([xs * half[0] * 1.02, ys * half[1] * 1.02, -np.full_like(xs, dist + half[2])], -1)
+    coherent = (
+        np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32),
+        _unit(dc.reshape(-1, 3)),
+    )
+    u = _unit(rng.normal(size=(n_incoherent, 3)))
+    o = (c + u * r * rng.random((n_incoherent, 1)) ** (1 / 3)).astype(np.float32)
+    incoherent = (o, _unit(rng.normal(size=(n_incoherent, 3))))
+    to_l = c + np.array([0.3 * r, 2.0 * r, 1.0 * r]) - o
+    shadow = (o, _unit(to_l), (np.linalg.norm(to_l, axis=1) * (1 - 1e-4)).astype(np.float32))
+    return {"coherent": coherent, "incoherent": incoherent, "shadow": shadow}

@@ -32,33 +32,8 @@ from jaxray.accel import build_accel, intersect_sharded, occluded_sharded
 from jaxray.data import data_path
 from jaxray.io import atomic_path
 
-
-def _unit(v):
-    return (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
-
-
-def make_rays(V, width, n_random, seed=0):
-    rng = np.random.default_rng(seed)
-    lo, hi = V.min(0), V.max(0)
-    c = (lo + hi) / 2
-    r = float(np.linalg.norm(V - c, axis=1).max())
-    half = (hi - lo) / 2
-    dist = 3.0 * float(max(half[0], half[1]))
-    eye = c + np.array([0.0, 0.0, dist + half[2]])
-    px = (np.arange(width) + 0.5) / width * 2 - 1
-    ys, xs = np.meshgrid(-px, px, indexing="ij")
-    dc = np.stack([xs * half[0] * 1.02, ys * half[1] * 1.02, -np.full_like(xs, dist + half[2])], -1)
-    coherent = (
-        np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32),
-        _unit(dc.reshape(-1, 3)),
-    )
-    u = _unit(rng.normal(size=(n_random, 3)))
-    o = (c + u * r * rng.random((n_random, 1)) ** (1 / 3)).astype(np.float32)
-    random = (o, _unit(rng.normal(size=(n_random, 3))))
-    light = c + np.array([0.3 * r, 2.0 * r, 1.0 * r])
-    to_l = light - o
-    shadow = (o, _unit(to_l), (np.linalg.norm(to_l, axis=1) * (1 - 1e-4)).astype(np.float32))
-    return {"coherent": coherent, "random": random, "shadow": shadow}
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from _common import benchmark_rays
 
 
 def best_time(fn, *args, reps):
@@ -91,7 +66,7 @@ def main(argv=None):
         sys.exit(f"bench_spatial: mesh {path} not found (set JAXRAY_DATA to the data folder)")
     m = trimesh.load(path, process=False)
     V, F = np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int64)
-    rays = make_rays(V, args.width, args.random_rays)
+    rays = benchmark_rays(V, args.width, args.random_rays)
     f_int, f_occ = jax.jit(intersect_sharded), jax.jit(occluded_sharded)
     res = {
         "mesh": {"path": str(path), "n_triangles": len(F)},
@@ -117,7 +92,7 @@ def main(argv=None):
             "bytes_per_triangle": acc.nbytes / len(F),
             "stats": {k: v for k, v in st.items() if isinstance(v, (int, float, str))},
         }
-        for name in ("coherent", "random"):
+        for name in ("coherent", "incoherent"):
             o, d = (jnp.asarray(x) for x in rays[name])
             s, comp, h = best_time(f_int, acc, o, d, reps=args.reps)
             t, p = np.asarray(h.t), np.asarray(h.prim)
@@ -153,7 +128,7 @@ def main(argv=None):
         print(
             f"{kind:8s} build {build_s:7.2f} s  {row['bytes_per_triangle']:7.1f} B/tri  "
             + "  ".join(
-                f"{n} {row[n]['mrays_s']:.3f} Mrays/s" for n in ("coherent", "random", "shadow")
+                f"{n} {row[n]['mrays_s']:.3f} Mrays/s" for n in ("coherent", "incoherent", "shadow")
             ),
             flush=True,
         )
@@ -162,7 +137,7 @@ def main(argv=None):
         b = res["structures"]["bvh"]
         for row in res["structures"].values():
             row["ratio_vs_bvh"] = {
-                n: row[n]["mrays_s"] / b[n]["mrays_s"] for n in ("coherent", "random", "shadow")
+                n: row[n]["mrays_s"] / b[n]["mrays_s"] for n in ("coherent", "incoherent", "shadow")
             }
             row["ratio_vs_bvh"]["build"] = row["build_s"] / b["build_s"]
             row["ratio_vs_bvh"]["bytes"] = row["nbytes"] / b["nbytes"]

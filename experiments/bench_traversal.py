@@ -48,35 +48,7 @@ from jaxray.accel import (
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _mitsuba_peer as peer
-
-
-def _unit(v):
-    return (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
-
-
-def make_rays(V, seed=0, width=512, n_incoherent=262144):
-    rng = np.random.default_rng(seed)
-    lo, hi = V.min(0), V.max(0)
-    c = (lo + hi) / 2
-    r = float(np.linalg.norm(V - c, axis=1).max())
-    half = (hi - lo) / 2
-    # pinhole looking down -z at the bunny, image plane fitted to the bounding box (fills the view)
-    dist = 3.0 * float(max(half[0], half[1]))
-    eye = c + np.array([0.0, 0.0, dist + half[2]])
-    px = (np.arange(width) + 0.5) / width * 2 - 1
-    ys, xs = np.meshgrid(-px, px, indexing="ij")
-    dc = np.stack([xs * half[0] * 1.02, ys * half[1] * 1.02, -np.full_like(xs, dist + half[2])], -1)
-    coherent = (
-        np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32),
-        _unit(dc.reshape(-1, 3)),
-    )
-    u = _unit(rng.normal(size=(n_incoherent, 3)))
-    oi = (c + u * r * rng.random((n_incoherent, 1)) ** (1 / 3)).astype(np.float32)
-    incoherent = (oi, _unit(rng.normal(size=(n_incoherent, 3))))
-    light = c + np.array([0.3 * r, 2.0 * r, 1.0 * r])
-    to_l = light - oi
-    shadow = (oi, _unit(to_l), np.linalg.norm(to_l, axis=1).astype(np.float32))
-    return {"coherent": coherent, "incoherent": incoherent, "shadow": shadow}
+from _common import benchmark_rays
 
 
 def time_jax(fn, *args, reps=3, clock=time.perf_counter):
@@ -187,7 +159,7 @@ def main(argv=None):
     if args.cpu_time:
         peer.load()[1].set_thread_count(1)
         res["machine"]["mitsuba_threads_traversal"] = peer.thread_count()
-    rays = make_rays(V, width=int(np.sqrt(args.rays)), n_incoherent=args.rays)
+    rays = benchmark_rays(V, int(np.sqrt(args.rays)), args.rays)
     f_int = jax.jit(intersect_sharded)
     f_coh = jax.jit(partial(intersect_sharded, coherent=True))
     f_occ = jax.jit(occluded_sharded)

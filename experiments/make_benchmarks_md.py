@@ -249,7 +249,7 @@ def spatial_section(data) -> str:
     rows = []
     for k, r in data["structures"].items():
         row = dict(kind=k, **{c: v for c, v in r.items() if isinstance(v, (int, float, str))})
-        for rays in ("coherent", "random", "shadow"):
+        for rays in ("coherent", "incoherent", "shadow"):
             if rays in r:
                 row[f"{rays} Mrays/s"] = r[rays]["mrays_s"]
         for c, v in r.get("ratio_vs_bvh", {}).items():

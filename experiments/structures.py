@@ -68,6 +68,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import jax
 import jax.numpy as jnp
 import yaml
+from _common import benchmark_rays
 
 import jaxray  # noqa: F401  (sets up host devices before JAX initialises)
 from jaxray._errors import ConfigError
@@ -292,32 +293,6 @@ def load_meshes(cfg) -> tuple[list[dict], list[str]]:
     return meshes, notes
 
 
-def make_rays(V, width, n_incoherent, seed):
-    """Coherent pinhole rays fitted to the mesh, incoherent rays (origins in the bounding sphere,
-    uniform directions) and shadow rays from those origins to a point light above."""
-    rng = np.random.default_rng(seed)
-    lo, hi = V.min(0), V.max(0)
-    c = (lo + hi) / 2
-    r = float(np.linalg.norm(V - c, axis=1).max())
-    half = (hi - lo) / 2
-    dist = 3.0 * float(max(half[0], half[1]))
-    eye = c + np.array([0.0, 0.0, dist + half[2]])
-    px = (np.arange(width) + 0.5) / width * 2 - 1
-    ys, xs = np.meshgrid(-px, px, indexing="ij")
-    dc = np.stack([xs * half[0] * 1.02, ys * half[1] * 1.02, -np.full_like(xs, dist + half[2])], -1)
-    unit = lambda v: (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
-    coherent = (
-        np.broadcast_to(eye, dc.shape).reshape(-1, 3).astype(np.float32),
-        unit(dc.reshape(-1, 3)),
-    )
-    u = unit(rng.normal(size=(n_incoherent, 3)))
-    oi = (c + u * r * rng.random((n_incoherent, 1)) ** (1 / 3)).astype(np.float32)
-    incoherent = (oi, unit(rng.normal(size=(n_incoherent, 3))))
-    to_l = c + np.array([0.3 * r, 2.0 * r, 1.0 * r]) - oi
-    shadow = (oi, unit(to_l), (np.linalg.norm(to_l, axis=1) * (1 - 1e-4)).astype(np.float32))
-    return {"coherent": coherent, "incoherent": incoherent, "shadow": shadow}
-
-
 def _timed(fn, *args, reps):
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
@@ -378,7 +353,7 @@ class MeshRays:
 
     def __init__(self, mesh, rc):
         self.V, self.F = mesh["V"], mesh["F"]
-        self.rays = make_rays(
+        self.rays = benchmark_rays(
             self.V, int(rc["coherent_width"]), int(rc["incoherent"]), int(rc["seed"])
         )
         rng = np.random.default_rng(int(rc["seed"]) + 1)
