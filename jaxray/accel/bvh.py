@@ -81,6 +81,24 @@ def _half_area_t(lo, hi, dtype):
     return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 
 
+def _sweep(bins, op, reverse):
+    """Prefix (or with ``reverse`` suffix) ``op``-scan over the bins of ``bins`` (3, B, k):
+    ``out[:, j]`` combines bins ``<= j`` (suffix: ``> j``) for the ``B - 1`` bin boundaries. One
+    vector operation over all nodes per bin (``ufunc.accumulate`` along a short axis is ~20x
+    slower)."""
+    B = bins.shape[1]
+    out = np.empty((bins.shape[0], B - 1, bins.shape[2]), bins.dtype)
+    if reverse:
+        out[:, B - 2] = bins[:, B - 1]
+        for j in range(B - 3, -1, -1):
+            op(out[:, j + 1], bins[:, j + 1], out=out[:, j])
+    else:
+        out[:, 0] = bins[:, 0]
+        for j in range(1, B - 1):
+            op(out[:, j - 1], bins[:, j], out=out[:, j])
+    return out
+
+
 def _binned_sah(w_lo, w_hi, cnt, offsets, B, area_dt, pool=None):
     """Best binned-SAH split of every open node at once (Wald 2007, pbrt-v4 ``BVHAggregate``):
     ``B`` bins of equal width over the centroid range on each axis, the cost
@@ -98,14 +116,8 @@ def _binned_sah(w_lo, w_hi, cnt, offsets, B, area_dt, pool=None):
     cmax = np.maximum.reduceat(c, offsets, axis=1)
     ext = cmax - cmin
     scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
-    seg = np.repeat(np.arange(k, dtype=np.int32), cnt)
-    keys = np.empty(c.shape, np.int32)  # int32: faster casts and ufunc.at than intp
-    best_cost = np.full(k, np.inf)
-    best_axis = np.zeros(k, np.int64)
-    best_split = np.zeros(k, np.int64)
-    box_l = np.zeros((2, 3, k), w_lo.dtype)  # child boxes of the best split, from the bins
-    box_r = np.zeros((2, 3, k), w_lo.dtype)
-    rows = np.arange(k)
+    seg = np.repeat(np.arange(k), cnt)
+    keys = np.empty(c.shape, np.int64)  # intp: no index casts in bincount and ufunc.at
 
     def bin_axis(a, e0, e1):  # bins of triangles e0:e1 on axis a: counts, boxes
         if e0 == 0 and e1 == c.shape[1]:
@@ -140,38 +152,31 @@ def _binned_sah(w_lo, w_hi, cnt, offsets, B, area_dt, pool=None):
             (p[0] + q[0], np.minimum(p[1], q[1]), np.maximum(p[2], q[2]))
             for p, q in zip(parts[:3], parts[3:], strict=True)
         ]
-    for a in range(3):
-        n_bin, blo, bhi = binned[a]
-        n_bin = n_bin.reshape(B, k)
-        # (3, B, k) layout: every step of the bin sweeps is one vector operation over the nodes
-        blo, bhi = blo.reshape(3, B, k), bhi.reshape(3, B, k)
-        l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
-        l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
-        r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
-        r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
-        l_n = np.cumsum(n_bin, axis=0)[:-1]
-        r_n = cnt - l_n
-        l_nf, r_nf = l_n.astype(area_dt), r_n.astype(area_dt)
-        cost = _half_area_t(l_lo, l_hi, area_dt) * l_nf + _half_area_t(r_lo, r_hi, area_dt) * r_nf
-        cost = np.where((l_n > 0) & (r_n > 0), cost, np.inf)
-        j = np.argmin(cost, axis=0)
-        cj = cost[j, rows]
-        better = cj < best_cost
-        best_cost = np.where(better, cj, best_cost)
-        best_axis = np.where(better, a, best_axis)
-        best_split = np.where(better, j, best_split)
-        box_l[0][:, better] = l_lo[:, j, rows][:, better]
-        box_l[1][:, better] = l_hi[:, j, rows][:, better]
-        box_r[0][:, better] = r_lo[:, j, rows][:, better]
-        box_r[1][:, better] = r_hi[:, j, rows][:, better]
-    return (
-        best_axis,
-        best_split,
-        best_cost,
-        box_l.transpose(0, 2, 1),
-        box_r.transpose(0, 2, 1),
-        keys,
-    )
+    # the three axes side by side, (axis, coordinate, bin, node): every step of the bin sweeps
+    # is one vector operation over all axes and nodes
+    n_bin = np.stack([b[0] for b in binned]).reshape(3, B, k)
+    blo = np.stack([b[1] for b in binned]).reshape(9, B, k)
+    bhi = np.stack([b[2] for b in binned]).reshape(9, B, k)
+    l_lo = _sweep(blo, np.minimum, False).reshape(3, 3, B - 1, k)
+    l_hi = _sweep(bhi, np.maximum, False).reshape(3, 3, B - 1, k)
+    r_lo = _sweep(blo, np.minimum, True).reshape(3, 3, B - 1, k)
+    r_hi = _sweep(bhi, np.maximum, True).reshape(3, 3, B - 1, k)
+    l_n = _sweep(n_bin, np.add, False)
+    r_n = cnt - l_n
+    cost = _half_area_t(l_lo.transpose(1, 0, 2, 3), l_hi.transpose(1, 0, 2, 3), area_dt)
+    cost *= l_n.astype(area_dt)
+    r_area = _half_area_t(r_lo.transpose(1, 0, 2, 3), r_hi.transpose(1, 0, 2, 3), area_dt)
+    cost += r_area * r_n.astype(area_dt)
+    cost[(l_n == 0) | (r_n == 0)] = np.inf
+    # first minimum over (axis, boundary): ties go to the lower axis, then the lower boundary
+    best = np.argmin(cost.reshape(3 * (B - 1), k), axis=0)
+    rows = np.arange(k)
+    best_axis, best_split = np.divmod(best, B - 1)
+    best_cost = cost.reshape(3 * (B - 1), k)[best, rows]
+    pick = (best_axis[:, None], np.arange(3)[None], best_split[:, None], rows[:, None])
+    box_l = np.stack([l_lo[pick], l_hi[pick]])
+    box_r = np.stack([r_lo[pick], r_hi[pick]])
+    return best_axis, best_split, best_cost, box_l, box_r, keys
 
 
 #: Open nodes at which the build forks into independent subtree jobs (see ``build_bvh_arrays``)
