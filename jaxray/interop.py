@@ -50,7 +50,7 @@ _KNOWN_FIELDS: dict[type, set[str]] = {
     },
     Shape: {"name", "vertices", "faces", "material", "emission"},
     Material: {"type", "reflectance", "two_sided", "params"},
-    PointLight: {"position", "intensity"},
+    PointLight: {"position", "intensity", "direction", "cutoff_angle", "beam_width", "falloff"},
     Camera: {
         "type",
         "to_world",
@@ -242,9 +242,35 @@ def to_mitsuba(scene: Scene) -> tuple[dict, list[str]]:
         out[key] = _mesh(key, s, bsdfs[s.material], emitter)
     for i, light in enumerate(scene.point_lights):
         _unknown_fields(light, f"point_lights[{i}]", unsupported)
-        out[_key(f"point_light_{i}", used)] = {
+        out[_key(f"point_light_{i}", used)] = _light_dict(light, f"point_lights[{i}]", unsupported)
+    return out, unsupported
+
+
+def _light_dict(light: PointLight, what: str, unsupported: list[str]) -> dict:
+    """Mitsuba's ``point``, or ``spot`` (its +z axis along ``direction``: ``look_at``; the cone is
+    symmetric about it, so any up vector not parallel to it will do)."""
+    if not light.is_spot:
+        return {
             "type": "point",
             "position": [float(x) for x in light.position],
             "intensity": _rgb(light.intensity),
         }
-    return out, unsupported
+    import mitsuba as mi
+
+    if light.falloff != "linear":
+        unsupported.append(
+            f"{what}.falloff {light.falloff!r}: exported as Mitsuba's spot (linear in the angle)"
+        )
+    o = np.asarray(light.position, np.float64)
+    d = np.asarray(light.direction, np.float64)
+    d = d / np.linalg.norm(d)
+    up = (0.0, 1.0, 0.0) if abs(d[1]) < 0.9 else (1.0, 0.0, 0.0)
+    return {
+        "type": "spot",
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=[float(x) for x in o], target=[float(x) for x in o + d], up=list(up)
+        ),
+        "intensity": _rgb(light.intensity),
+        "cutoff_angle": float(light.cutoff_angle),
+        "beam_width": float(light.beam_width),
+    }

@@ -29,6 +29,7 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from ..accel import BruteForce, intersect, occluded
 from ..camera.generate import generate_ray
+from ..emitters import point as point_light
 from ..geometry.frame import (
     SHADOW_EPSILON,
     coordinate_system,
@@ -163,7 +164,8 @@ def _sample_light(scene: SceneArrays, p, u):
         wi = y - p
         dist2 = jnp.sum(wi * wi)
         ok = (dist2 > 0) & (pick > 0)
-        li = scene.point_intensity[j] / jnp.maximum(dist2 * pick, 1e-30)
+        w = -wi * lax.rsqrt(jnp.maximum(dist2, 1e-30))  # from the light towards p
+        li = point_light.intensity(scene, j, w) / jnp.maximum(dist2 * pick, 1e-30)
         # A point light is no surface: the shadow ray ends at the light itself (the target lies
         # past it so that the 1 - SHADOW_EPSILON shortening lands on it). Ending it short by
         # SHADOW_EPSILON of a long segment would leave room for an occluder around the light.

@@ -39,6 +39,7 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .._errors import SceneError
 from ..accel import intersect, occluded
+from ..emitters import point as point_light
 from ..geometry.frame import SHADOW_EPSILON, offset_origin
 from ..geometry.sampling import square_to_triangle
 from ..materials.diffuse import Diffuse
@@ -240,7 +241,7 @@ def solve(integ: RadiosityIntegrator, scene: SceneArrays, *, key: PRNGKeyArray) 
 
 
 def _point_irradiance(scene: SceneArrays, pts, normal):
-    """Mean over each patch's sample points of the irradiance from the point lights (hard
+    """Mean over each patch's sample points of the irradiance from the point and spot lights (hard
     shadows); zeros without point lights."""
     P, S, _ = pts.shape
     if scene.num_point_lights == 0:
@@ -248,11 +249,13 @@ def _point_irradiance(scene: SceneArrays, pts, normal):
     x = pts.reshape(-1, 3)
     nx = jnp.repeat(normal, S, axis=0)
 
-    def one_light(total, light):
-        lp, li = light
+    def one_light(total, j):
+        lp = scene.point_position[j]
         wl = lp - x
         r2 = jnp.sum(wl * wl, -1)
-        cos = jnp.sum(nx * wl, -1) * lax.rsqrt(jnp.where(r2 > 0, r2, 1.0))
+        inv_r = lax.rsqrt(jnp.where(r2 > 0, r2, 1.0))
+        li = jax.vmap(lambda w: point_light.intensity(scene, j, w))(-wl * inv_r[:, None])
+        cos = jnp.sum(nx * wl, -1) * inv_r
         ok = (cos > 0) & (r2 > 0)
         o = jax.vmap(offset_origin)(x, nx, wl)
         blocked = occluded(scene.accel, o, lp - o,
@@ -261,7 +264,7 @@ def _point_irradiance(scene: SceneArrays, pts, normal):
         return total + e, None
 
     total, _ = lax.scan(one_light, jnp.zeros((x.shape[0], 3), x.dtype),
-                        (scene.point_position, scene.point_intensity))
+                        jnp.arange(scene.num_point_lights))
     return total.reshape(P, S, 3).mean(1)
 
 

@@ -44,6 +44,7 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from ..accel import Hits, intersect, occluded
 from ..camera.generate import generate_ray
+from ..emitters.point import falloff
 from ..geometry.frame import SHADOW_EPSILON, normalize, offset_origin
 from ..scene.arrays import SceneArrays
 from .path import _bsdf, _dispatch
@@ -158,24 +159,40 @@ def albedo(scene: SceneArrays, mat: Int[Array, " N"]) -> Float[Array, "N 3"]:
 
 def point_sources(scene: SceneArrays):
     """Every light as a point source: (position (L, 3), intensity scale (L, 3), emitter normal
-    (L, 3), zero for point lights). Area-light faces first (centroid, ``Le * area``, cosine
-    falloff about their normal), then the point lights."""
+    (L, 3), zero for point lights, and the spot cones (L, 6): axis, beam and cutoff half angles,
+    falloff kind, or None when the scene has no spot light). Area-light faces first (centroid,
+    ``Le * area``, cosine falloff about their normal; a cone of half angle pi), then the point
+    and spot lights."""
     tri = scene.light_tri
     pos = [jnp.mean(scene.tri_p[tri], axis=1), scene.point_position]
     inten = [scene.tri_emission[tri] * scene.tri_area[tri][:, None], scene.point_intensity]
     normal = [scene.tri_n[tri], jnp.zeros_like(scene.point_position)]
-    return tuple(jnp.concatenate(x).reshape(-1, 3) for x in (pos, inten, normal))
+    out = tuple(jnp.concatenate(x).reshape(-1, 3) for x in (pos, inten, normal))
+    if not scene.has_spot_lights:
+        return out + (None,)
+    dtype = scene.point_axis.dtype
+    area_cone = jnp.tile(jnp.asarray([0.0, 0.0, 1.0, jnp.pi, jnp.pi, 0.0], dtype), (len(tri), 1))
+    cone = jnp.concatenate(
+        [scene.point_axis, scene.point_beam[:, None], scene.point_cutoff[:, None],
+         scene.point_falloff[:, None].astype(dtype)], axis=1
+    )
+    return out + (jnp.concatenate([area_cone, cone]),)
 
 
-def _local(alb, ks, exponent, p, n, wo, light_p, light_i, light_n):
+def _local(alb, ks, exponent, p, n, wo, light_p, light_i, light_n, light_cone):
     """Unshadowed Lambert + normalised Blinn-Phong radiance at ``p`` (normal ``n`` facing ``wo``)
-    from one point source, and the unnormalised direction to it."""
+    from one point source (``light_cone``: its spot cone, or None), and the unnormalised
+    direction to it."""
     wl = light_p - p
     r2 = jnp.sum(wl * wl)
     ok = r2 > 0
     l = wl * lax.rsqrt(jnp.where(ok, r2, 1.0))
     is_area = jnp.any(light_n != 0)
     cos_l = jnp.where(is_area, jnp.maximum(-jnp.dot(light_n, l), 0.0), 1.0)
+    if light_cone is not None:
+        f = falloff(-jnp.dot(light_cone[:3], l), light_cone[3], light_cone[4],
+                    light_cone[5].astype(jnp.int32))
+        light_i = light_i * f
     irr = light_i * cos_l / jnp.where(ok, r2, 1.0)
     cos_i = jnp.dot(n, l)
     h = normalize(l + wo)
@@ -218,25 +235,25 @@ def _direct(integ, scene: SceneArrays, o, d, s: Surface):
     ks = jnp.asarray(integ.specular, o.dtype)
     ex = jnp.asarray(integ.exponent, o.dtype)
     emitted = jnp.where((s.hit & (cos_o > 0))[:, None], scene.tri_emission[s.prim], 0.0)
-    light_p, light_i, light_n = point_sources(scene)
+    light_p, light_i, light_n, light_cone = point_sources(scene)
     if integ.mode == "gouraud":
         verts = scene.tri_p[s.prim]  # (N, 3, 3)
         vn = scene.tri_vn[s.prim] * flip[:, :, None]
 
     def one_light(total, light):
-        lp, li, ln = light
+        lp, li, ln, lc = light
         if integ.mode == "gouraud":
             at_vertex = jax.vmap(
-                jax.vmap(_local, (None, None, None, 0, 0, None, None, None, None)),
-                (0, None, None, 0, 0, 0, None, None, None),
+                jax.vmap(_local, (None, None, None, 0, 0, None, None, None, None, None)),
+                (0, None, None, 0, 0, 0, None, None, None, None),
             )
-            vals, _ = at_vertex(alb, ks, ex, verts, vn, wo, lp, li, ln)  # (N, 3 vertices, 3)
+            vals, _ = at_vertex(alb, ks, ex, verts, vn, wo, lp, li, ln, lc)  # (N, 3 vertices, 3)
             value = jnp.einsum("nk,nkc->nc", s.bary, vals)
             wl = lp - s.p
         else:
             n = ng if integ.mode == "flat" else s.ns * flip
-            value, wl = jax.vmap(_local, (0, None, None, 0, 0, 0, None, None, None))(
-                alb, ks, ex, s.p, n, wo, lp, li, ln
+            value, wl = jax.vmap(_local, (0, None, None, 0, 0, 0, None, None, None, None))(
+                alb, ks, ex, s.p, n, wo, lp, li, ln, lc
             )
         # No light through the surface: the light must be on the viewer's side of the face.
         lit = s.hit & (jnp.sum(ng * wl, axis=-1) > 0) & jnp.any(value > 0, axis=-1)
@@ -252,7 +269,8 @@ def _direct(integ, scene: SceneArrays, o, d, s: Surface):
             )
         return total + jnp.where(lit[:, None], value, 0.0), None
 
-    total, _ = lax.scan(one_light, jnp.zeros((n_rays, 3), o.dtype), (light_p, light_i, light_n))
+    lights = (light_p, light_i, light_n, light_cone)
+    total, _ = lax.scan(one_light, jnp.zeros((n_rays, 3), o.dtype), lights)
     return emitted + total
 
 

@@ -2,10 +2,12 @@
 iteration with one batched closest-hit query).
 
 Emission: a light is picked in proportion to its power (the scene's ``light_cdf``: ``pi A L`` for a
-one-sided diffuse emitter face, ``4 pi I`` for a point light); an area light emits from a uniform
-point of the face into the cosine-weighted front hemisphere, a point light uniformly over the
-sphere. Every photon path starts with flux ``Phi_light / (pick probability * num_photons)``, so the
-stored powers are already normalised by the number of emitted paths.
+one-sided diffuse emitter face, ``4 pi I`` for a point light, the cone's integral for a spot
+light); an area light emits from a uniform point of the face into the cosine-weighted front
+hemisphere, a point light uniformly over the sphere, a spot light uniformly in its cutoff cone
+weighted by the falloff (``jaxray.emitters.point``). Every photon path starts with flux
+``Phi_light / (pick probability * num_photons)``, so the stored powers are already normalised by
+the number of emitted paths.
 
 Scattering: the scene's BSDFs in importance (adjoint) transport mode (refraction does not scale
 flux by ``1/eta^2``), sampled at every bounce. Russian roulette (from bounce ``rr_depth``) keeps a
@@ -24,6 +26,7 @@ from jax import lax
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ..accel import intersect
+from ..emitters import point as point_light
 from ..geometry.frame import coordinate_system, offset_origin, to_local, to_world
 from ..geometry.sampling import square_to_cosine_hemisphere, square_to_triangle
 from ..integrators.path import _bsdf, _dispatch
@@ -141,17 +144,17 @@ def _emit_one(scene: SceneArrays, u, num_photons, guide=0.0, target=None):
         outs.append((offset_origin(y, n, d), d, power))
     if scene.num_point_lights > 0:
         j = jnp.clip(idx - n_area, 0, scene.num_point_lights - 1)
-        z = 1.0 - 2.0 * u[3]
-        r = jnp.sqrt(jnp.maximum(1.0 - z * z, 0.0))
-        phi = 2.0 * jnp.pi * u[4]
-        d = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z])
-        inten = scene.point_intensity[j] * scale
+        d, weight, _ = point_light.sample_emission(scene, j, u[3:5])
         if guide > 0:
             y = scene.point_position[j]
-            d, pdf = _guided(d, y, u[3:6], guide, target, lambda d: 1.0 / (4.0 * jnp.pi))
-            power = inten / pdf  # pdf >= (1 - guide) / (4 pi) > 0
+            d, pdf = _guided(
+                d, y, u[3:6], guide, target, lambda d: point_light.emission_pdf(scene, j, d)
+            )
+            # I(w) / pdf; pdf >= (1 - guide) * the cone's density > 0 wherever I(w) > 0
+            inten = point_light.intensity(scene, j, d)
+            power = jnp.where(pdf > 0, inten / jnp.where(pdf > 0, pdf, 1.0), 0.0) * scale
         else:
-            power = 4.0 * jnp.pi * inten
+            power = weight * scale
         outs.append((scene.point_position[j], d, power))
     if len(outs) == 1:
         o, d, power = outs[0]

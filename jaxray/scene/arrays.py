@@ -31,6 +31,8 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ..accel import AbstractAccel, build_accel
+from ..emitters.point import FALLOFFS
+from ..emitters.point import powers as point_powers
 from ..materials.base import AbstractBSDF
 from .description import Camera, Scene
 
@@ -112,14 +114,23 @@ class SceneArrays(eqx.Module):
     #: Next-event estimation picks one light from this table: area-light faces first, then points.
     light_tri: Int[Array, " La"]
     light_cdf: Float[Array, " L"]
+    #: Point and spot lights (``jaxray.emitters.point``): position, peak intensity (W/sr), unit
+    #: cone axis, full-intensity and cutoff half angles (radians; pi for a point light) and the
+    #: falloff curve's index in ``emitters.point.FALLOFFS``.
     point_position: Float[Array, "Lp 3"]
     point_intensity: Float[Array, "Lp 3"]
+    point_axis: Float[Array, "Lp 3"]
+    point_beam: Float[Array, " Lp"]
+    point_cutoff: Float[Array, " Lp"]
+    point_falloff: Int[Array, " Lp"]
     camera: CameraArrays
     #: The world point at the arrays' origin, rounded to ``dtype`` (zero when not rebased): world
     #: position = array position + origin (outputs that report positions add it back).
     origin: Float[Array, 3]
     num_area_lights: int = eqx.field(static=True)
     num_point_lights: int = eqx.field(static=True)
+    #: Whether any point light has a cone (else ``I(w)`` is the constant intensity).
+    has_spot_lights: bool = eqx.field(static=True, default=False)
 
 
 def rebase_origin(scene: Scene, origin="bounds") -> np.ndarray:
@@ -210,12 +221,18 @@ def scene_arrays(
     tri_vn = _vertex_normals(len(vertices), faces, cross, tri_n)
 
     # Lights are picked in proportion to their power (pi * A * L for a one-sided diffuse emitter,
-    # 4 pi I for a point light), by luminance.
+    # 4 pi I for a point light, emitters.point.powers for a spot light), by luminance.
     emissive = np.nonzero((tri_emission.max(axis=1) > 0) & (area > 0))[0]
     area_power = np.pi * area[emissive] * _luminance(tri_emission[emissive])
-    pos = np.array([pl.position for pl in scene.point_lights], np.float64).reshape(-1, 3) - o
-    inten = np.array([pl.intensity for pl in scene.point_lights], np.float64).reshape(-1, 3)
-    point_power = 4.0 * np.pi * _luminance(inten)
+    lights = scene.point_lights
+    pos = np.array([pl.position for pl in lights], np.float64).reshape(-1, 3) - o
+    inten = np.array([pl.intensity for pl in lights], np.float64).reshape(-1, 3)
+    axis = np.array([pl.direction for pl in lights], np.float64).reshape(-1, 3)
+    axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    beam = np.radians([pl.beam_width for pl in lights]).reshape(-1)
+    cutoff = np.radians([pl.cutoff_angle for pl in lights]).reshape(-1)
+    kinds = [pl.falloff for pl in lights]
+    point_power = _luminance(point_powers(inten, beam, cutoff, kinds))
     power = np.concatenate([area_power, point_power])
     if power.size == 0 or power.sum() <= 0:
         raise ValueError(f"{scene.source}: the scene's lights emit no power")
@@ -241,10 +258,15 @@ def scene_arrays(
         light_cdf=jnp.asarray(cdf, dtype),
         point_position=jnp.asarray(pos, dtype),
         point_intensity=jnp.asarray(inten, dtype),
+        point_axis=jnp.asarray(axis, dtype),
+        point_beam=jnp.asarray(beam, dtype),
+        point_cutoff=jnp.asarray(cutoff, dtype),
+        point_falloff=jnp.asarray([FALLOFFS.index(k) for k in kinds], jnp.int32).reshape(-1),
         camera=camera_arrays(scene.camera, dtype, o),
         origin=jnp.asarray(o, dtype),
         num_area_lights=len(emissive),
         num_point_lights=len(pos),
+        has_spot_lights=any(pl.is_spot for pl in lights),
     )
     stats = {
         "accel_build_s": build_s,

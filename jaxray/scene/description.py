@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import SceneError
+from ..emitters.point import FALLOFFS
 from ..integrators.registry import INTEGRATORS
 from ..materials.registry import DELTA_TYPES, REGISTRY, TRANSMISSIVE_TYPES, make, parameter_names
 
@@ -73,8 +74,40 @@ class Shape:
 
 @dataclass(frozen=True)
 class PointLight:
+    """A point light, or a spot light when ``cutoff_angle < 180``: radiant intensity
+    ``intensity * falloff`` (W/sr per channel) about the axis ``direction``, full within
+    ``beam_width`` degrees of it, zero beyond ``cutoff_angle`` degrees, and in between the
+    ``falloff`` curve (``jaxray.emitters.point``: Mitsuba's ``"linear"``, ``"pbrt-v3"``,
+    ``"smoothstep"`` of pbrt-v4)."""
+
     position: tuple[float, float, float]
     intensity: tuple[float, float, float]  # W/sr per channel
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    cutoff_angle: float = 180.0
+    beam_width: float = 180.0
+    falloff: str = "linear"
+
+    @property
+    def is_spot(self) -> bool:
+        return self.cutoff_angle < 180.0
+
+    def check(self, where: str) -> None:
+        """Raise :class:`SceneError` naming ``where`` and the field for a malformed light."""
+        d = np.asarray(self.direction, np.float64)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.any(d != 0):
+            raise SceneError(f"{where}: direction is {self.direction!r}; expected a non-zero vector")
+        if not (0.0 < self.cutoff_angle <= 180.0):
+            raise SceneError(
+                f"{where}: cutoff_angle is {self.cutoff_angle}; expected 0 < cutoff_angle <= 180 "
+                "degrees"
+            )
+        if not (0.0 <= self.beam_width <= self.cutoff_angle):
+            raise SceneError(
+                f"{where}: beam_width is {self.beam_width}; expected 0 <= beam_width <= "
+                f"cutoff_angle ({self.cutoff_angle}) degrees"
+            )
+        if self.falloff not in FALLOFFS:
+            raise SceneError(f"{where}: falloff is {self.falloff!r}; expected one of {FALLOFFS}")
 
 
 @dataclass(frozen=True)
@@ -178,6 +211,8 @@ class Scene:
                 raise SceneError(f"{where}: material {name!r}: {e}") from None
         if not (any(s.emission is not None for s in self.shapes) or self.point_lights):
             raise SceneError(f"{where}: scene has no light; expected an area emitter or a point light")
+        for i, light in enumerate(self.point_lights):
+            light.check(f"{where}: lights[{i}]")
         c = self.camera
         if c.type not in CAMERA_TYPES:
             raise SceneError(f"{where}: camera.type is {c.type!r}; expected one of {CAMERA_TYPES}")

@@ -18,6 +18,7 @@ import yaml
 
 from .._errors import SceneError
 from ..accel import ACCEL_KINDS
+from ..emitters.point import FALLOFFS
 from ..integrators.registry import INTEGRATORS, integrator_class
 from . import shapes as shp
 from .description import (
@@ -34,7 +35,7 @@ from .description import (
 from .mesh import load_mesh, validate_mesh
 
 SHAPE_TYPES = ("mesh", "rectangle", "cube", "sphere")
-LIGHT_TYPES = ("point",)
+LIGHT_TYPES = ("point", "spot")
 TRANSFORM_OPS = ("translate", "scale", "rotate", "matrix", "lookat")
 DATA_PREFIX = "data:"
 _FMAX = float(np.finfo(np.float32).max)
@@ -558,11 +559,42 @@ def _integrator(d: Any, at: _At) -> IntegratorSettings:
 def _light(d: Any, at: _At) -> PointLight:
     d = _mapping(d, at, "a light mapping {type: point, position: [..], intensity: [..]}")
     typ = _choice(d.get("type", "point"), LIGHT_TYPES, at.key(d, "type"))
-    assert typ == "point"
-    _check_keys(d, ("type", "position", "intensity"), at, required=("position", "intensity"))
+    if typ == "point":
+        _check_keys(d, ("type", "position", "intensity"), at, required=("position", "intensity"))
+        return PointLight(
+            position=_vec3(d["position"], at.key(d, "position")),
+            intensity=_vec3(d["intensity"], at.key(d, "intensity"), lo=0.0, allow_scalar=True),
+        )
+    keys = ("type", "position", "target", "direction", "intensity", "cutoff_angle", "beam_width",
+            "falloff")
+    _check_keys(d, keys, at, required=("position", "intensity"))
+    position = _vec3(d["position"], at.key(d, "position"))
+    if ("target" in d) == ("direction" in d):
+        raise at.error("a spot light needs exactly one of 'target' (a point) or 'direction'")
+    if "target" in d:
+        target = _vec3(d["target"], at.key(d, "target"))
+        direction = tuple(t - p for t, p in zip(target, position))
+        where = at.key(d, "target")
+    else:
+        direction = _vec3(d["direction"], at.key(d, "direction"))
+        where = at.key(d, "direction")
+    if not any(c != 0 for c in direction):
+        raise where.error("gives a zero direction; expected the cone's axis (target != position)")
+    # Mitsuba 3's defaults: cutoff 20 degrees, beam width 3/4 of the cutoff.
+    cutoff = _num(d.get("cutoff_angle", 20.0), at.key(d, "cutoff_angle"), lo=0.0, hi=180.0,
+                  lo_open=True)
+    beam = _num(d.get("beam_width", 0.75 * cutoff), at.key(d, "beam_width"), lo=0.0)
+    if beam > cutoff:
+        raise at.key(d, "beam_width").error(
+            f"is {beam}; expected beam_width <= cutoff_angle ({cutoff}) degrees"
+        )
     return PointLight(
-        position=_vec3(d["position"], at.key(d, "position")),
+        position=position,
         intensity=_vec3(d["intensity"], at.key(d, "intensity"), lo=0.0, allow_scalar=True),
+        direction=direction,  # type: ignore[arg-type]
+        cutoff_angle=cutoff,
+        beam_width=beam,
+        falloff=_choice(d.get("falloff", "linear"), FALLOFFS, at.key(d, "falloff")),
     )
 
 
