@@ -264,3 +264,43 @@ def test_path_tracer_matches_mitsuba_on_a_spot_lit_scene():
     np.testing.assert_allclose(ours.mean((0, 1)), theirs.mean((0, 1)), rtol=0.01)
     block = lambda im: im.reshape(6, 4, 6, 4, 3).mean((1, 3))
     assert np.abs(block(ours) - block(theirs)).max() < 0.05 * block(theirs).max()
+
+
+def test_pbrt_spot_light_import(tmp_path):
+    from jaxray.scene.pbrt import load_pbrt
+
+    (tmp_path / "spot.pbrt").write_text(
+        "WorldBegin\n"
+        "Translate 0 1 0\n"
+        'LightSource "spot" "rgb I" [1 2 3] "float scale" 2 "point3 from" [0 5 9]\n'
+        '  "point3 to" [-5 2.75 0] "float coneangle" 40 "float conedelta" 15\n'
+        'LightSource "spot" "rgb I" [1 1 1]\n'
+        'Shape "trianglemesh" "point3 P" [0 0 0 1 0 0 0 1 0] "integer indices" [0 1 2]\n'
+    )
+    a, b = load_pbrt(tmp_path / "spot.pbrt").point_lights
+    assert a.position == (0.0, 6.0, 9.0) and a.intensity == (2.0, 4.0, 6.0)
+    np.testing.assert_allclose(a.direction, [-5, -2.25, -9])
+    assert (a.cutoff_angle, a.beam_width, a.falloff) == (40.0, 25.0, "smoothstep")
+    # pbrt's defaults: from the origin along +z, coneangle 30, conedelta 5
+    assert b.position == (0.0, 1.0, 0.0) and b.direction == (0.0, 0.0, 1.0)
+    assert (b.cutoff_angle, b.beam_width) == (30.0, 25.0)
+
+
+@pytest.mark.data
+def test_caustic_glass_spot_yaml_has_the_pbrt_files_spot(tmp_path):
+    from jaxray import data as jdata
+    from jaxray.scene.pbrt import load_pbrt
+
+    pbrt = jdata.require_data("caustics", "pbrt-v3_caustic-glass", "f16-9a.pbrt").read_text()
+    line = next(x for x in pbrt.splitlines() if x.startswith('LightSource "spot"'))
+    assert '"point from" [0 5 9]' in line and "[5500 125]" in pbrt
+    (tmp_path / "s.pbrt").write_text(
+        'WorldBegin\nLightSource "spot" "point3 from" [0 5 9] "point3 to" [-5 2.75 0]\n'
+        'Shape "trianglemesh" "point3 P" [0 0 0 1 0 0 0 1 0] "integer indices" [0 1 2]\n'
+    )
+    (want,) = load_pbrt(tmp_path / "s.pbrt").point_lights
+    (light,) = jaxray.load_scene("configs/scenes/caustic-glass-spot.yaml").point_lights
+    assert light.position == want.position
+    np.testing.assert_allclose(light.direction, want.direction)
+    # pbrt-v3's cone defaults (coneangle 30, conedelta 5) and its falloff curve
+    assert (light.cutoff_angle, light.beam_width, light.falloff) == (30.0, 25.0, "pbrt-v3")

@@ -19,7 +19,8 @@ Supported (anything else raises :class:`SceneError` ``<file>:<line>: <Directive>
   yet": add a converter to :data:`MATERIAL_CONVERTERS` when the material library has them;
 * ``AreaLightSource "diffuse"`` (``rgb L``, ``scale``; ``twosided true`` is an error) on the shapes
   that follow in the same attribute block; ``LightSource "point"`` (``rgb I``, ``point3 from``,
-  ``scale``).
+  ``scale``) and ``"spot"`` (also ``point3 to``, ``coneangle``, ``conedelta``; pbrt-v4's
+  smoothstep falloff; ``blackbody I`` and ``power`` raise errors).
 
 Semantics (see also ``docs/scene-format.md``, section "pbrt-v4 subset"):
 
@@ -644,25 +645,49 @@ class _Parser:
         self.state.area = (rad, where.rsplit(": ", 1)[0])  # type: ignore[assignment]
 
     def do_LightSource(self, typ: str, p: _Params, where: str) -> None:
-        if typ != "point":
-            raise p.error(f"light type {typ!r} is not supported yet; supported: point")
+        if typ not in ("point", "spot"):
+            raise p.error(f"light type {typ!r} is not supported yet; supported: point, spot")
         inten = p.rgb("I", (1.0, 1.0, 1.0))
         s = p.number("scale", 1.0)
         frm = p.floats("from", ("point3", "point"), 3)
         if frm is not None and len(frm) != 3:
             raise p.error(f"'from' has {len(frm)} values; expected 3")
+        frm = np.zeros(3) if frm is None else frm
+        spot = {}
+        if typ == "spot":
+            to = p.floats("to", ("point3", "point"), 3)
+            if to is not None and len(to) != 3:
+                raise p.error(f"'to' has {len(to)} values; expected 3")
+            to = np.array([0.0, 0.0, 1.0]) if to is None else to
+            cone = float(p.number("coneangle", 30.0))
+            delta = float(p.number("conedelta", 5.0))
+            axis = shp.transform_points(self.state.ctm, to[None])[0] - shp.transform_points(
+                self.state.ctm, frm[None]
+            )[0]
+            if not (np.all(np.isfinite(axis)) and np.any(axis != 0)):
+                raise p.error(f"'from' {frm.tolist()} and 'to' {to.tolist()} give no direction")
+            if not (0.0 < cone <= 180.0 and 0.0 <= delta <= cone):
+                raise p.error(
+                    f"coneangle {cone}, conedelta {delta}; expected 0 < coneangle <= 180 and "
+                    "0 <= conedelta <= coneangle (degrees)"
+                )
+            # pbrt-v4: smoothstep from cos(coneangle) to cos(coneangle - conedelta)
+            spot = {
+                "direction": tuple(float(x) for x in axis),
+                "cutoff_angle": cone,
+                "beam_width": cone - delta,
+                "falloff": "smoothstep",
+            }
         if "power" in p.items:
             raise p.error("parameter 'power' is not supported yet")
         p.finish()
-        pos = shp.transform_points(self.state.ctm, np.zeros((1, 3)) if frm is None else frm[None])[
-            0
-        ]
+        pos = shp.transform_points(self.state.ctm, frm[None])[0]
         if not np.isfinite(pos).all():
             raise p.error(f"light position {pos.tolist()} is not finite")
         inten = tuple(float(c * s) for c in inten)
         if min(inten) < 0:
             raise p.error(f"intensity I * scale = {list(inten)}; expected components >= 0")
-        self.lights.append(PointLight(tuple(float(x) for x in pos), inten))  # type: ignore[arg-type]
+        self.lights.append(PointLight(tuple(float(x) for x in pos), inten, **spot))  # type: ignore[arg-type]
 
     # -------------------------------------------------------------- shapes
     def do_Shape(self, typ: str, p: _Params, where: str) -> None:
