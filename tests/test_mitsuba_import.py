@@ -310,7 +310,7 @@ SHAPE = '<shape type="rectangle"><emitter type="area"/></shape>'
         (
             f'{SENSOR}\n<emitter type="envmap"/>\n{SHAPE}',
             7,
-            "unsupported emitter type 'envmap'; supported: area, point",
+            "unsupported emitter type 'envmap'; supported: area, point, spot",
         ),
         (
             f'{SENSOR}\n<shape type="obj"><string name="filename" value="nope.obj"/></shape>',

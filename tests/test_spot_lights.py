@@ -304,3 +304,31 @@ def test_caustic_glass_spot_yaml_has_the_pbrt_files_spot(tmp_path):
     np.testing.assert_allclose(light.direction, want.direction)
     # pbrt-v3's cone defaults (coneangle 30, conedelta 5) and its falloff curve
     assert (light.cutoff_angle, light.beam_width, light.falloff) == (30.0, 25.0, "pbrt-v3")
+
+
+def test_mitsuba_xml_spot_light_import(tmp_path):
+    from jaxray.scene.mitsuba_xml import load_mitsuba_xml
+
+    (tmp_path / "s.xml").write_text(
+        """<scene version="3.0.0">
+  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="4"/>
+    <integer name="height" value="4"/></film></sensor>
+  <shape type="rectangle"><bsdf type="diffuse"/></shape>
+  <emitter type="spot">
+    <transform name="to_world"><lookat origin="1, 2, 3" target="1, 2, 0" up="0, 1, 0"/></transform>
+    <rgb name="intensity" value="4, 5, 6"/>
+    <float name="cutoff_angle" value="30"/>
+  </emitter>
+  <emitter type="spot"><float name="cutoff_angle" value="10"/>
+    <float name="beam_width" value="15"/></emitter>
+</scene>"""
+    )
+    with pytest.raises(SceneError, match="beam_width"):
+        load_mitsuba_xml(tmp_path / "s.xml")
+    text = (tmp_path / "s.xml").read_text().replace('value="15"', 'value="5"')
+    (tmp_path / "s.xml").write_text(text)
+    a, b = load_mitsuba_xml(tmp_path / "s.xml").point_lights
+    np.testing.assert_allclose(a.position, [1, 2, 3], atol=1e-6)
+    np.testing.assert_allclose(a.direction, [0, 0, -1], atol=1e-6)
+    assert a.intensity == (4.0, 5.0, 6.0) and (a.cutoff_angle, a.beam_width) == (30.0, 22.5)
+    assert a.falloff == "linear" and b.direction == (0.0, 0.0, 1.0) and b.beam_width == 5.0

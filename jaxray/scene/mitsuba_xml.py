@@ -8,8 +8,9 @@ Supported (anything else raises :class:`SceneError` with file, line, element and
   sphere ``center``/``radius``, a nested or ``<ref>``-erenced bsdf and area emitter;
 * ``<bsdf type="diffuse">`` with ``<rgb|float name="reflectance">``, optionally wrapped in
   ``<bsdf type="twosided">``;
-* ``<emitter type="area">`` (``radiance``) and ``<emitter type="point">`` (``position`` or
-  ``to_world``, ``intensity``);
+* ``<emitter type="area">`` (``radiance``), ``<emitter type="point">`` (``position`` or
+  ``to_world``, ``intensity``) and ``<emitter type="spot">`` (``to_world``: origin and +z axis,
+  ``intensity``, ``cutoff_angle``, ``beam_width``);
 * ``<sensor type="perspective">`` (``fov``, ``fov_axis``, ``near_clip``, ``far_clip``, ``to_world``;
   ``focus_distance`` is ignored, as Mitsuba's pinhole does) with ``<film type="hdrfilm">`` (width,
   height, ``<rfilter type="box">``) and ``<sampler type="independent">`` (``sample_count`` → spp);
@@ -54,7 +55,7 @@ IOR_NAMES = {
     "acrylic glass": 1.49, "polypropylene": 1.49, "bk7": 1.5046, "sodium chloride": 1.544,
     "amber": 1.55, "pet": 1.5750, "diamond": 2.419,
 }  # fmt: skip
-EMITTER_TYPES = ("area", "point")
+EMITTER_TYPES = ("area", "point", "spot")
 SENSOR_TYPES = ("perspective",)
 INTEGRATOR_TYPES = ("path",)
 TOP_LEVEL = ("default", "include", "integrator", "sensor", "shape", "bsdf", "emitter")
@@ -552,6 +553,30 @@ class _Importer:
         p.finish(("position", "to_world", "intensity"))
         return PointLight(position=tuple(pos or (0.0, 0.0, 0.0)), intensity=inten)  # type: ignore[arg-type]
 
+    def spot_light(self, node: _Node) -> PointLight:
+        """Mitsuba's ``spot``: at ``to_world``'s origin, along its +z axis; ``cutoff_angle``
+        (default 20) and ``beam_width`` (default 3/4 of it) in degrees, linear falloff."""
+        _check_attrs(node, ("type", "id", "name"))
+        p = _props(node, ())
+        tw = p.take("to_world", ("transform",))
+        tw = np.eye(4) if tw is None else np.asarray(tw, np.float64)
+        inten = _color(p, "intensity", 1.0, node)
+        cutoff = float(p.take("cutoff_angle", ("float",), 20.0))
+        beam = float(p.take("beam_width", ("float",), 0.75 * cutoff))
+        p.finish(("to_world", "intensity", "cutoff_angle", "beam_width"))
+        light = PointLight(
+            position=tuple(float(x) for x in tw[:3, 3]),  # type: ignore[arg-type]
+            intensity=inten,  # type: ignore[arg-type]
+            direction=tuple(float(x) for x in tw[:3, 2]),  # type: ignore[arg-type]
+            cutoff_angle=cutoff,
+            beam_width=beam,
+        )
+        try:
+            light.check("spot")
+        except SceneError as e:
+            raise node.error(str(e).removeprefix("spot: ")) from None
+        return light
+
     # -------------------------------------------------------------- shapes
     def shape(self, node: _Node, index: int) -> Shape:
         typ = node.get("type")
@@ -738,6 +763,8 @@ class _Importer:
                 typ = n.get("type")
                 if typ == "point":
                     lights.append(self.point_light(n))
+                elif typ == "spot":
+                    lights.append(self.spot_light(n))
                 elif typ == "area":
                     area_nodes.append(n)
                 else:
