@@ -16,12 +16,16 @@ both renderers use one thread (what the lead runs):
       python experiments/caustic_time.py --config configs/experiments/caustic-time.yaml \\
       --out results/caustic-time
 
-The reference is a long Mitsuba 3 path-traced render of the same scene (same camera, resolution
-and max depth), rendered in two halves with different seeds and cached under ``--cache`` (default
-``OUT/cache``); the MSE between the halves over 4 is the reference's own noise (MSE), reported
-with the results. Render it first on all cores (``--reference-only``, not pinned); a pinned run
-without it renders it on one core. The scene's pbrt reference render is not used: the scene description differs
-from the pbrt file in its lights (see ``configs/scenes/caustic-glass.yaml``).
+The reference (``reference:``) is a long Mitsuba 3 path-traced render of the same scene (same
+camera, resolution and max depth) or, where a path tracer cannot render the scene's light (a
+caustic from a delta spot light: ``configs/experiments/caustic-time-spot.yaml``), a long jaxray
+render (``{type: sppm, params}``), rendered in two halves with different seeds and cached under
+``--cache`` (default ``OUT/cache``); the MSE between the halves over 4 is the reference's own
+noise (MSE, variance only), reported with the results. Render it first on all cores
+(``--reference-only``, not pinned); a pinned run without it renders it on one core.
+``--crosscheck`` compares a cached reference with Mitsuba's light tracer (``ptracer``) where the
+camera sees a diffuse surface directly (``OUT/crosscheck.json``). The scene's pbrt reference
+render is not used: the scene descriptions differ from the pbrt file (see the scene files).
 
 Writes ``OUT/caustic_time.json`` (config, curves, table, machine load), ``OUT/caustic_time.png``
 (MSE against CPU time, log-log) and ``OUT/images.png`` (each method at the largest budget).
@@ -41,7 +45,7 @@ import numpy as np
 import jaxray
 from jaxray._errors import ConfigError
 from jaxray.io import atomic_path, write_json
-from jaxray.metrics import mse
+from jaxray.metrics import mse, psnr, relmse
 from jaxray.render import _compiled_pass, _resolve, make_integrator, scene_fingerprint
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -54,9 +58,15 @@ DEFAULTS = {
     "max_depth": 8,
     "budgets_s": [2, 8, 32],
     "seed": 0,
-    # Mitsuba path-traced reference: ref_spp samples per pixel in two halves (all threads).
+    # Reference: ref_spp samples per pixel in two halves of ref_spp_per_call-sample calls, by
+    # Mitsuba's path tracer (all threads) or, for scenes whose light a path tracer cannot
+    # sample (a caustic from a delta light), by a long jaxray render ({type: sppm, params}).
     "ref_spp": 65536,
     "ref_spp_per_call": 1024,
+    "reference": {"type": "mitsuba"},
+    # Independent check of a jaxray reference (--crosscheck): Mitsuba's light tracer (ptracer)
+    # at this many samples per pixel, compared where the camera sees a diffuse surface directly.
+    "crosscheck_spp": 1024,
     # jaxray methods: name -> integrator type, samples (iterations) per pass and parameters
     # (not "methods:", so that the experiment runner's config checks skip this file).
     "jaxray": {
@@ -96,6 +106,21 @@ def load_config(path: Path | None) -> dict:
                 f"{path}: jaxray.{name} has unknown keys {sorted(extra)}; expected type, "
                 "spp_per_pass, params"
             )
+    ref = cfg["reference"]
+    if not isinstance(ref, dict) or ref.get("type") not in ("mitsuba", "sppm", "photon", "path"):
+        raise ConfigError(
+            f"{path}: reference is {ref!r}; expected {{type: mitsuba}} or a jaxray integrator "
+            "{type: sppm | photon | path, params: {...}}"
+        )
+    if set(ref) - {"type", "params"}:
+        raise ConfigError(
+            f"{path}: reference has unknown keys {sorted(set(ref) - {'type', 'params'})}; "
+            "expected type, params"
+        )
+    if not isinstance(cfg["crosscheck_spp"], int) or cfg["crosscheck_spp"] < 1:
+        raise ConfigError(
+            f"{path}: crosscheck_spp is {cfg['crosscheck_spp']!r}; expected a positive integer"
+        )
     if cfg["mitsuba"] is not None:
         extra = set(cfg["mitsuba"]) - {"spp_per_call", "threads"}
         if extra:
@@ -137,20 +162,34 @@ def _mitsuba_render(ms, spp: int, seed: int) -> np.ndarray:
 
 
 def reference(scene, cfg: dict, cache: Path) -> tuple[np.ndarray, dict]:
-    """Mitsuba path-traced reference (mean of two halves) and its noise estimate, cached."""
-    spp, per_call = cfg["ref_spp"], cfg["ref_spp_per_call"]
-    key = scene_fingerprint(with_integrator(scene, "path", cfg["max_depth"]), spp, per_call)[:16]
-    path = cache / f"mitsuba-ref-{key}.npz"
+    """The reference (mean of two independent halves) and its noise estimate, cached: Mitsuba's
+    path tracer, or a jaxray integrator (``cfg["reference"]``). For SPPM the halves are two
+    runs of ``ref_spp / 2`` iterations each: their difference measures the variance, not the
+    bias left by the final gather radius (shared by both halves)."""
+    spp, per_call, spec = cfg["ref_spp"], cfg["ref_spp_per_call"], cfg["reference"]
+    kind = spec["type"]
+    if kind == "mitsuba":  # (the cache key of earlier runs)
+        ref_scene = with_integrator(scene, "path", cfg["max_depth"])
+    else:
+        ref_scene = with_integrator(scene, kind, cfg["max_depth"], per_call, spec.get("params"))
+    key = scene_fingerprint(ref_scene, spp, per_call)[:16]
+    path = cache / f"{kind}-ref-{key}.npz"
     if not path.is_file():
-        ms, _ = _mitsuba_scene(scene, cfg["max_depth"])
         halves = []
         t0 = time.perf_counter()
+        calls = max(spp // (2 * per_call), 1)
+        if kind == "mitsuba":
+            ms, _ = _mitsuba_scene(scene, cfg["max_depth"])
         for h in range(2):
-            calls = max(spp // (2 * per_call), 1)
-            acc = np.zeros((scene.camera.height, scene.camera.width, 3), np.float64)
-            for c in range(calls):
-                acc += _mitsuba_render(ms, per_call, seed=1_000_000 + h * 100_000 + c)
-            halves.append((acc / calls).astype(np.float32))
+            if kind == "mitsuba":
+                acc = np.zeros((scene.camera.height, scene.camera.width, 3), np.float64)
+                for c in range(calls):
+                    acc += _mitsuba_render(ms, per_call, seed=1_000_000 + h * 100_000 + c)
+                halves.append((acc / calls).astype(np.float32))
+            else:
+                r = jaxray.render(ref_scene, spp=calls * per_call, seed=1_000_000 + h)
+                halves.append(np.asarray(r.image, np.float32))
+            print(f"reference half {h + 1}: {time.perf_counter() - t0:.0f} s")
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez(f, a=halves[0], b=halves[1], time_s=time.perf_counter() - t0)
         print(f"reference: {spp} spp in {time.perf_counter() - t0:.0f} s -> {path}")
@@ -159,14 +198,70 @@ def reference(scene, cfg: dict, cache: Path) -> tuple[np.ndarray, dict]:
     ref = 0.5 * (a + b)
     info = {
         "file": str(path),
+        "renderer": kind,
         "spp": spp,
         "render_s": float(z["time_s"]),
-        # E|a - b|^2 = 2 var(half) = 4 var(mean): the reference's own MSE.
+        # E|a - b|^2 = 2 var(half) = 4 var(mean): the reference's own MSE (variance only).
         "noise_mse": mse(a, b) / 4.0,
         "peak": float(ref.max()),
     }
     info["noise_psnr"] = float(10 * np.log10(info["peak"] ** 2 / info["noise_mse"]))
     return ref, info
+
+
+def crosscheck(scene, cfg: dict, ref: np.ndarray, cache: Path) -> dict:
+    """The reference against Mitsuba's light tracer (``ptracer``, all threads, two halves):
+    it connects every light-path vertex on a diffuse surface to the camera, so it renders every
+    path, caustics from delta lights included, at the pixels where the camera sees a diffuse
+    surface directly (not those seen through glass). Compared on those pixels: the pixel centre
+    and its 8 neighbours see a non-delta surface first (jaxray's primary hits)."""
+    from jaxray.integrators.raycast import aov_buffers
+    from jaxray.interop import to_mitsuba
+
+    mi, _ = _mitsuba()
+    spp, per_call = cfg["crosscheck_spp"], 256
+    key = scene_fingerprint(with_integrator(scene, "path", cfg["max_depth"]), spp)[:16]
+    path = cache / f"ptracer-{key}.npz"
+    if not path.is_file():
+        d, _ = to_mitsuba(with_integrator(scene, "path", cfg["max_depth"]))
+        d["integrator"] = {"type": "ptracer", "max_depth": cfg["max_depth"]}
+        ms = mi.load_dict(d)
+        halves = []
+        t0 = time.perf_counter()
+        for h in range(2):
+            calls = max(spp // (2 * per_call), 1)
+            acc = sum(
+                _mitsuba_render(ms, per_call, seed=2_000_000 + h * 100_000 + c).astype(np.float64)
+                for c in range(calls)
+            )
+            halves.append((acc / calls).astype(np.float32))
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, a=halves[0], b=halves[1], time_s=time.perf_counter() - t0)
+    z = np.load(path)
+    a, b = z["a"], z["b"]
+    pt = 0.5 * (a + b)
+    prim = np.asarray(aov_buffers(scene).prim)
+    mats = [s.material for s in scene.shapes for _ in range(len(s.faces))]
+    delta = np.array([scene.materials[m].is_delta for m in mats])
+    diffuse = (prim >= 0) & ~delta[np.maximum(prim, 0)]
+    pad = np.pad(diffuse, 1, constant_values=False)
+    h, w = diffuse.shape
+    mask = np.all([pad[i : i + h, j : j + w] for i in range(3) for j in range(3)], axis=0)
+    r, m = ref[mask], pt[mask]
+    lit = r.mean(-1) > 0.01 * r.mean(-1).max()
+    return {
+        "file": str(path),
+        "spp": spp,
+        "render_s": float(z["time_s"]),
+        "pixels": int(mask.sum()),
+        "mean_ratio_ptracer_over_ref": (m.mean(0) / r.mean(0)).tolist(),
+        "relmse": relmse(m, r),
+        # the light tracer's own relMSE (variance of the mean of its halves)
+        "ptracer_noise_relmse": relmse(a[mask], b[mask]) / 4.0,
+        # pixels lit by more than 1% of the brightest: ratio of their sums
+        "lit_ratio": float(m[lit].sum() / r[lit].sum()) if lit.any() else None,
+        "psnr": psnr(m, r),
+    }
 
 
 # ------------------------------------------------------------------------------- methods
@@ -354,6 +449,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("results/caustic-time"))
     ap.add_argument("--cache", type=Path, help="reference cache (default: OUT/cache)")
     ap.add_argument(
+        "--crosscheck",
+        action="store_true",
+        help="compare the cached reference with Mitsuba's light tracer (OUT/crosscheck.json)",
+    )
+    ap.add_argument(
         "--reference-only",
         action="store_true",
         help="render (or find) the cached reference and stop: run it unpinned, on all cores",
@@ -367,9 +467,14 @@ def main(argv=None) -> int:
     cache = args.cache or args.out / "cache"
     cache.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if args.reference_only:
-        _, info = reference(get_scene(cfg), cfg, cache)
+    if args.reference_only or args.crosscheck:
+        scene = get_scene(cfg)
+        ref, info = reference(scene, cfg, cache)
         print(f"reference: {info}")
+        if args.crosscheck:
+            check = crosscheck(scene, cfg, ref, cache)
+            write_json(args.out / "crosscheck.json", {"reference": info, "ptracer": check})
+            print(f"crosscheck: {check}")
         return 0
     result = run(cfg, args.out, cache)
     result["script_wall_s"] = time.perf_counter() - t0

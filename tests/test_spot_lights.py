@@ -160,7 +160,7 @@ def spot_pixels():
         ("raycast", (("mode", "flat"),), 0.03),
         # radiosity: each of the plane's two triangles in 16^2 patches (0.125 wide) of constant
         # mean irradiance, shown Gouraud-interpolated
-        ("radiosity", (("subdivisions", 16),), 0.25),
+        pytest.param("radiosity", (("subdivisions", 16),), 0.25, marks=pytest.mark.slow),
     ],
 )
 def test_direct_light_under_a_spot_light_matches_analytic(spot_pixels, integrator, params, tol):
@@ -302,8 +302,15 @@ def test_caustic_glass_spot_yaml_has_the_pbrt_files_spot(tmp_path):
     (light,) = jaxray.load_scene("configs/scenes/caustic-glass-spot.yaml").point_lights
     assert light.position == want.position
     np.testing.assert_allclose(light.direction, want.direction)
-    # pbrt-v3's cone defaults (coneangle 30, conedelta 5) and its falloff curve
-    assert (light.cutoff_angle, light.beam_width, light.falloff) == (30.0, 25.0, "pbrt-v3")
+    # pbrt-v3's cone defaults (coneangle 30, conedelta 5); Mitsuba's falloff curve, so that the
+    # equal-time study's Mitsuba renders the same scene
+    assert (light.cutoff_angle, light.beam_width, light.falloff) == (30.0, 25.0, "linear")
+    from jaxray.interop import to_mitsuba
+
+    pytest.importorskip("mitsuba", reason="mitsuba not installed")
+    scene = jaxray.load_scene("configs/scenes/caustic-glass-spot.yaml")
+    _, unsupported = to_mitsuba(scene.replace(integrator=jaxray.scene.IntegratorSettings()))
+    assert unsupported == []
 
 
 def test_mitsuba_xml_spot_light_import(tmp_path):
