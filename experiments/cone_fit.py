@@ -7,8 +7,10 @@
   ``--train-views`` views x ``--fit-keys`` photon sets and evaluated on two held-out views x
   ``--eval-keys`` fresh photon sets (new camera samples too). Each heuristic (fixed radii with
   the box and Gaussian kernels, Jensen's k-NN radius, the pilot-density k-NN radius) gets its
-  best setting on that evaluation. Each method's error is split into noise and bias, and a
-  per-pixel oracle radius bounds what any radius model can reach.
+  best setting on that evaluation. Each method's error is split into noise and bias (and into
+  edge and interior pixels), and a per-pixel oracle radius bounds what any radius model can
+  reach. With ``--support-directions`` (default 16) all of it runs with the plain and the
+  boundary-corrected estimator (``_corrected``); the best heuristic is the best of both.
 - ``kernels``: box, cone, Epanechnikov, Gaussian cone, truncated and naively normalised Gaussian at
   equal photon count and radius (the naive one's 47 % underestimate shows).
 - ``cache``: per-frame time of an orbit of views read from one voxel octree cache against a
@@ -59,7 +61,7 @@ from jaxray.cones.fit import (
     mse,
     truncated_fraction,
 )
-from jaxray.cones.kernels import KERNELS
+from jaxray.cones.kernels import KERNELS, support_fraction
 from jaxray.io import write_json
 from jaxray.photons.maps import scene_diagonal
 from jaxray.photons.tracing import trace_photons
@@ -121,27 +123,39 @@ def decompose(views, model, kernel, shape):
     error of the replicates' mean less its noise share ``noise / E`` and less the reference's own
     noise ``ref_noise``: the error no photon count at this radius model removes.
     ``camera_noise`` is the part of ``noise`` that the camera samples make (the variance across
-    camera samples with one photon set): no radius removes it."""
-    num = {"mse": 0.0, "noise": 0.0, "sq_mean": 0.0, "ref_noise": 0.0}
+    camera samples with one photon set): no radius removes it. Where the views mark ``edge``
+    pixels (kernel disc partly off the surface), ``edge`` and ``interior`` split ``mse``,
+    ``noise`` and ``bias2`` into those pixels' shares of the total (they add up to it)."""
+    regions = {"all": None}
+    if all("edge" in v for v in views):
+        regions |= {"edge": True, "interior": False}
+    num = {r: {"mse": 0.0, "noise": 0.0, "sq_mean": 0.0, "ref_noise": 0.0, "camera_noise": 0.0}
+           for r in regions}
     n_e = None
     den = 0.0
     for v in views:
         imgs = np.stack([i.astype(np.float64) for i in images(v["problems"], model, kernel, shape)])
         n_e = imgs.shape[0]
-        w = v["weights"][..., None]
-        ref = v["ref"]
-        num["mse"] += float(np.sum(w * np.mean((imgs - ref) ** 2, axis=0)))
-        num["noise"] += float(np.sum(w * np.var(imgs, axis=0, ddof=1)))
-        num["sq_mean"] += float(np.sum(w * (imgs.mean(0) - ref) ** 2))
-        num["ref_noise"] += float(np.sum(w * v["ref_noise"]))
-        den += float(np.sum(w)) * 3
         # the camera samples' share of the noise: one photon set, fresh camera samples
         cam = np.stack([i.astype(np.float64) for i in images(v["camera_problems"], model,
                                                               kernel, shape)])
-        num["camera_noise"] = num.get("camera_noise", 0.0) + float(
-            np.sum(w * np.var(cam, axis=0, ddof=1)))
-    out = {k: v / den for k, v in num.items()}
-    out["bias2"] = out["sq_mean"] - out["noise"] / n_e - out["ref_noise"]
+        maps = {"mse": np.mean((imgs - v["ref"]) ** 2, axis=0),
+                "noise": np.var(imgs, axis=0, ddof=1),
+                "sq_mean": (imgs.mean(0) - v["ref"]) ** 2, "ref_noise": v["ref_noise"],
+                "camera_noise": np.var(cam, axis=0, ddof=1)}
+        for reg, edge in regions.items():
+            w = v["weights"] if edge is None else v["weights"] * (v["edge"] == edge)
+            for k, m in maps.items():
+                num[reg][k] += float(np.sum(w[..., None] * m))
+        den += float(np.sum(v["weights"])) * 3
+    out = {}
+    for reg in regions:
+        o = {k: x / den for k, x in num[reg].items()}
+        o["bias2"] = o["sq_mean"] - o["noise"] / n_e - o["ref_noise"]
+        if reg == "all":
+            out |= o
+        else:
+            out[reg] = o
     out["replicates"] = n_e
     return out
 
@@ -180,6 +194,16 @@ def _held_mse(problems, refs, weights, model, kernel, shape):
     return mse(problems, refs, model, kernel, shape, weights)
 
 
+def variants(args):
+    """(name suffix, boundary corrected) of the estimator variants compared: the kernel normalised
+    over its whole disc, and with ``--support-directions`` also over its part on the surface."""
+    return [("", False)] + ([("_corrected", True)] if args.support_directions else [])
+
+
+def _variant(problems, corrected):
+    return list(problems) if corrected else [p.uncorrected() for p in problems]
+
+
 def radius_study(args, out):
     """Fitted against heuristic radii across photon counts: fit on the training views with
     ``--fit-keys`` photon sets, evaluate on the held-out views with ``--eval-keys`` fresh photon
@@ -198,8 +222,9 @@ def radius_study(args, out):
     rows = []
     for n in args.photons:
         trace = jax.jit(lambda a, key, n=n: trace_photons(a, key=key, num_photons=n, max_depth=6))
-        gather = jax.jit(lambda a, ph, key: view_problem(a, ph, key=key, spp=args.spp,
-                                                         max_depth=6, gather_radius=(R,), k=args.k))
+        gather = jax.jit(lambda a, ph, key: view_problem(
+            a, ph, key=key, spp=args.spp, max_depth=6, gather_radius=(R,), k=args.k,
+            support_directions=args.support_directions))
         fit_p, fit_r, fit_w = [], [], []
         for f in range(args.fit_keys):
             ph = trace(a_train[0], jax.random.key(1 + f))
@@ -221,57 +246,77 @@ def radius_study(args, out):
                                            for e in range(args.eval_keys)]
         for v in views:  # pixels that see no emitter in any replicate
             v["weights"] = np.min([emitter_free_weights(p, v["em"]) for p in v["problems"]], 0)
-        all_eval = [p for v in views for p in v["problems"]]
-        w_eval = [v["weights"] for v in views for _ in v["problems"]]
-        ref_eval = [v["ref"] for v in views for _ in v["problems"]]
-
-        held_mse = functools.partial(_held_mse, all_eval, ref_eval, w_eval)
-
         row = {"photons": n, "stored_mean": float(np.mean(stored)), "gather_radius": R,
-               "k": args.k, "fit_problems": len(fit_p), "eval_problems": len(all_eval),
+               "k": args.k, "fit_problems": len(fit_p),
+               "eval_problems": sum(len(v["problems"]) for v in views),
                "ref_noise": float(sum(np.sum(v["weights"][..., None] * v["ref_noise"])
                                       for v in views)
                                   / sum(3 * np.sum(v["weights"]) for v in views))}
-        table = {}
-        for fam, setting, model, kern, shape in heuristics(r_bs, fit_p):
-            table.setdefault(fam, {})[str(setting)] = {
-                "mse": held_mse(model, kern, shape), "kernel": kern, "model": model,
-                "shape": shape}
+        if args.support_directions:
+            for v in views:  # pixels whose kernel disc of 10 % r_bs is partly off the surface
+                frac = [np.asarray(support_fraction(KERNELS["box"], p.support, jnp.full(
+                    p.support.shape[0], 0.1 * r_bs), 1.0)) for p in v["problems"]]
+                frac = np.mean(frac, 0).reshape(size, size, args.spp).mean(-1)
+                v["edge"] = frac < 0.9
+            row["edge_pixel_fraction"] = float(
+                sum(np.sum(v["weights"] * v["edge"]) for v in views)
+                / sum(np.sum(v["weights"]) for v in views))
+        table, fits, row["oracle_pixel_radius"] = {}, {}, {}
+        for suffix, corrected in variants(args):
+            vv = [dict(v, problems=_variant(v["problems"], corrected),
+                       camera_problems=_variant(v["camera_problems"], corrected)) for v in views]
+            all_eval = [p for v in vv for p in v["problems"]]
+            w_eval = [v["weights"] for v in vv for _ in v["problems"]]
+            ref_eval = [v["ref"] for v in vv for _ in v["problems"]]
+            held_mse = functools.partial(_held_mse, all_eval, ref_eval, w_eval)
+            for fam, setting, model, kern, shape in heuristics(r_bs, fit_p):
+                table.setdefault(fam + suffix, {})[str(setting)] = {
+                    "mse": held_mse(model, kern, shape), "kernel": kern, "model": model,
+                    "shape": shape, "views": vv, "all_eval": all_eval}
+            r0 = 0.05 * r_bs
+            knn_adaptive = [(f"fit_knn{k}_adaptive", KNNAdaptiveRadius(
+                jnp.log(jnp.asarray([r0], jnp.float32)), jnp.asarray(0.0, jnp.float32), k),
+                False) for k in args.pilot_k]
+            fp = _variant(fit_p, corrected)
+            for name, model, fit_shape in (
+                ("fit_global", model_for("global", 1, r0), False),
+                ("fit_adaptive", model_for("adaptive", 1, r0, 0.0), False),
+                ("fit_adaptive_shape", model_for("adaptive", 1, r0, 0.0), True),
+                *knn_adaptive,
+            ):
+                res = fit_radius(fp, fit_r, model=model, weights=fit_w, fit_shape=fit_shape,
+                                 max_steps=args.max_steps)
+                fits[name + suffix] = dict(
+                    res.to_json(), held_out_mse=held_mse(res.model, "gaussian", res.shape),
+                    held_out_truncated_fraction=truncated_fraction(all_eval, res.model),
+                    decomposition=decompose(vv, res.model, "gaussian", res.shape))
+            radii = np.geomspace(0.005 * r_bs, R, 16)
+            for k in ("gaussian", "box"):
+                row["oracle_pixel_radius"][k + suffix] = oracle_pixel_radius(
+                    vv, radii, k, KERNELS[k].shape)
+            row["oracle_pixel_radius"]["radii"] = radii.tolist()
         best = {}
         for fam, t in table.items():
             s = min(t, key=lambda s: t[s]["mse"])
             best[fam] = {"setting": s, "mse": t[s]["mse"],
-                         "truncated_fraction": truncated_fraction(all_eval, t[s]["model"])}
+                         "truncated_fraction": truncated_fraction(t[s]["all_eval"],
+                                                                  t[s]["model"])}
         row["heuristics"] = {fam: {s: t[s]["mse"] for s in t} for fam, t in table.items()}
         row["heuristics_best"] = best
         fam = min(best, key=lambda f: best[f]["mse"])
         row["best_heuristic"] = {"family": fam, **best[fam]}
+        row["best_heuristic_by_variant"] = {}
+        for suffix, _ in variants(args):
+            fv = min((f for f in best if f.endswith("_corrected") == bool(suffix)),
+                     key=lambda f: best[f]["mse"])
+            row["best_heuristic_by_variant"][suffix or "_uncorrected"] = {"family": fv,
+                                                                          **best[fv]}
         b = table[fam][best[fam]["setting"]]
-        fits = {}
-        r0 = 0.05 * r_bs
-        knn_adaptive = [(f"fit_knn{k}_adaptive", KNNAdaptiveRadius(
-            jnp.log(jnp.asarray([r0], jnp.float32)), jnp.asarray(0.0, jnp.float32), k), False)
-            for k in args.pilot_k]
-        for name, model, fit_shape in (
-            ("fit_global", model_for("global", 1, r0), False),
-            ("fit_adaptive", model_for("adaptive", 1, r0, 0.0), False),
-            ("fit_adaptive_shape", model_for("adaptive", 1, r0, 0.0), True),
-            *knn_adaptive,
-        ):
-            res = fit_radius(fit_p, fit_r, model=model, weights=fit_w, fit_shape=fit_shape,
-                             max_steps=args.max_steps)
-            fits[name] = dict(res.to_json(), held_out_mse=held_mse(res.model, "gaussian",
-                                                                    res.shape),
-                              held_out_truncated_fraction=truncated_fraction(all_eval, res.model),
-                              decomposition=decompose(views, res.model, "gaussian", res.shape))
-            fits[name]["vs_best_heuristic"] = fits[name]["held_out_mse"] / best[fam]["mse"]
-        row["fits"] = fits
-        row["best_heuristic"]["decomposition"] = decompose(views, b["model"], b["kernel"],
+        row["best_heuristic"]["decomposition"] = decompose(b["views"], b["model"], b["kernel"],
                                                            b["shape"])
-        radii = np.geomspace(0.005 * r_bs, R, 16)
-        row["oracle_pixel_radius"] = {k: oracle_pixel_radius(views, radii, k, KERNELS[k].shape)
-                                      for k in ("gaussian", "box")}
-        row["oracle_pixel_radius"]["radii"] = radii.tolist()
+        for f in fits.values():
+            f["vs_best_heuristic"] = f["held_out_mse"] / best[fam]["mse"]
+        row["fits"] = fits
         fbest = min(fits, key=lambda f: fits[f]["held_out_mse"])
         row["best_fit"] = fbest
         row["fitted_vs_best_heuristic"] = fits[fbest]["vs_best_heuristic"]
@@ -428,6 +473,9 @@ def main(argv=None):
     ap.add_argument("--fit-keys", type=int, default=2, help="photon sets fitted jointly")
     ap.add_argument("--eval-keys", type=int, default=4, help="fresh photon sets evaluated")
     ap.add_argument("--max-steps", type=int, default=60)
+    ap.add_argument("--support-directions", type=int, default=16,
+                    help="directions of the boundary correction's support distances (0: off, "
+                         "only the uncorrected estimator); both estimators are compared")
     ap.add_argument("--pilot-k", type=int, nargs="*", default=[16, 64],
                     help="k of the fitted k-NN-pilot adaptive radii")
     ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")

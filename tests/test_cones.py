@@ -21,9 +21,14 @@ from jaxray.cones.estimate import (
     kernel_sum,
     problem_image,
     radius_model,
+    support_distances,
 )
 from jaxray.cones.fit import fit_radius, model_for
-from jaxray.cones.kernels import KERNELS, R_MIN, evaluate
+from jaxray.cones.kernels import KERNELS, R_MIN, SUPPORT_MIN, evaluate, support_fraction
+from jaxray.geometry.frame import coordinate_system
+from jaxray.photons.visible import VisiblePoints
+from jaxray.scene.arrays import scene_arrays
+from jaxray.scene.description import Camera, Material, Scene, Shape
 
 
 def brute_neighbors(queries, points, valid, radius, k):
@@ -353,3 +358,165 @@ def test_fit_config_errors_exit_2(tmp_path, capsys):
                   "views:\n  train:\n    - {origin: [1, 2, 3], target: [0, 0, 0]}\n")
     cfg = load_fit_config(ok)
     assert cfg.radius == (20.0,) and cfg.model == "adaptive" and cfg.train[0].origin == (1, 2, 3)
+
+
+def _half_plane_support(q_xy, edges, directions, radius):
+    """Exact distances from points of the plane z = 0 to the boundary of the region
+    ``x >= 0`` (``edges = 1``) or ``x >= 0, y >= 0`` (``edges = 2``) in ``directions``
+    equally spaced directions (the basis of ``support_distances``'s tangent frame is irrelevant
+    here: the region is given directly)."""
+    ang = 2 * np.pi * (np.arange(directions) + 0.5) / directions
+    d = np.stack([np.cos(ang), np.sin(ang)], -1)
+    b = np.full((len(q_xy), directions), radius)
+    for axis in range(edges):
+        neg = d[None, :, axis] < 0
+        dist = q_xy[:, axis:axis + 1] / np.where(neg, -d[None, :, axis], 1.0)
+        b = np.where(neg, np.minimum(b, dist), b)
+    return b
+
+
+@pytest.mark.parametrize("name", sorted(set(KERNELS) - {"gaussian_naive"}))
+def test_support_fraction_is_the_kernels_mass_on_a_half_plane(name):
+    """support_fraction at distance x from a straight edge equals the kernel's mass on the
+    half-plane by 2-D quadrature (for the box kernel: one minus the circular segment's area
+    fraction), and the radial integral P(u) matches quadrature of the profile."""
+    K = KERNELS[name]
+    x, w = np.polynomial.legendre.leggauss(200)
+    s = K.shape * 1.5 if K.has_shape else K.shape
+    with jax.enable_x64(True):
+        for u in (0.1, 0.5, 1.0):
+            t = (x + 1) / 2 * u
+            quad = float(np.sum(w / 2 * u * np.asarray(K.profile(jnp.asarray(t), s))))
+            assert float(K.integral(jnp.asarray(u), jnp.asarray(s))) == pytest.approx(quad,
+                                                                                     rel=1e-7)
+        r = 2.0
+        dist = np.array([0.0, 0.3, 1.0, 1.7, 2.5])
+        q = np.stack([dist, np.zeros_like(dist)], -1)
+        b = _half_plane_support(q, 1, 2000, 10.0)
+        frac = np.asarray(support_fraction(K, jnp.asarray(b), jnp.full(len(q), r),
+                                           jnp.asarray(s)))
+        g = np.linspace(-r, r, 1601)
+        X, Y = np.meshgrid(g, g)
+        k2 = np.asarray(evaluate(K, jnp.asarray(X**2 + Y**2), jnp.asarray(r), jnp.asarray(s)))
+        total = k2.sum()
+        for i, xi in enumerate(dist):
+            expect = k2[X >= -xi].sum() / total
+            assert frac[i] == pytest.approx(max(expect, SUPPORT_MIN), abs=2e-3), (xi, frac[i])
+        if name == "box":
+            a = dist[dist < r] / r
+            seg = (np.arccos(a) - a * np.sqrt(1 - a * a)) / np.pi
+            np.testing.assert_allclose(frac[dist < r], 1 - seg, atol=1e-4)
+        assert frac[0] == pytest.approx(0.5, abs=1e-3) and frac[-1] == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("edges", [1, 2])
+def test_boundary_corrected_estimate_is_exact_at_edges_and_corners(edges):
+    """Photons of a constant irradiance E on the half-plane x >= 0 (and the quarter-plane x, y >=
+    0): near the edge (corner) the plain kernel estimate falls towards E/2 (E/4), the boundary
+    corrected one (``ConeProblem.support``) stays at E (lattice quadrature error only)."""
+    h, r, E = 0.02, 1.0, 3.0
+    g = np.arange(h / 2, 2.5, h)
+    g2 = g if edges == 2 else np.arange(-2.5 + h / 2, 2.5, h)
+    xy = np.stack(np.meshgrid(g, g2, indexing="ij"), -1).reshape(-1, 2)
+    power = np.full((len(xy), 3), E * h * h)
+    off = np.array([0.0, 0.1, 0.3, 0.6, 0.9, 1.2])
+    q = np.stack([off, off if edges == 2 else np.zeros_like(off)], -1)
+    with jax.enable_x64(True):
+        mp = plane_gather(q, xy, power, radius=r, k=len(xy), dtype=np.float64)
+        b = jnp.asarray(_half_plane_support(q, edges, 64, r))
+        prob = ConeProblem(maps=(mp,), base=jnp.zeros((len(q), 3)), width=len(q), height=1,
+                           spp=1, support=b)
+        for name in ("epanechnikov", "gaussian", "box"):
+            m = GlobalRadius(jnp.log(jnp.asarray(r)))
+            plain = np.asarray(problem_image(prob.uncorrected(), m, name, KERNELS[name].shape))
+            corr = np.asarray(problem_image(prob, m, name, KERNELS[name].shape))
+            tol = 1e-2 if name == "box" else 4e-3
+            np.testing.assert_allclose(corr[0, :, 0], E, rtol=tol)
+            assert plain[0, 0, 0] == pytest.approx(E / 2**edges, rel=3e-2)
+            assert np.all(plain[0, :4, 0] < 0.97 * E) and plain[0, -1, 0] == pytest.approx(
+                E, rel=tol)
+
+
+@pytest.mark.parametrize("name", ["gaussian", "cone", "epanechnikov"])
+def test_boundary_corrected_gradients_match_float64_finite_differences(name):
+    """d/dlog r and d/ds of a boundary-corrected image (radius on both sides of some support
+    distances, so the min(1, b/r) kinks are crossed between queries) by reverse and forward mode
+    equal central differences in float64, and are finite under jax_debug_nans at log r = -60,
+    +60 and with support distances of 0."""
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, 1.5, (400, 2))
+    q = rng.uniform(0.0, 0.6, (12, 2))
+    with jax.enable_x64(True):
+        mp = plane_gather(q, xy, np.full((400, 3), 0.01), 1.0, 400, dtype=np.float64)
+        b = _half_plane_support(q, 2, 16, 1.0)
+        b[0] = 0.0
+        prob = ConeProblem(maps=(mp,), base=jnp.zeros((12, 3)), width=4, height=3, spp=1,
+                           support=jnp.asarray(b))
+        wts = jnp.asarray(rng.normal(size=(3, 4, 3)))
+
+        def f(log_r, s):
+            m = AdaptiveRadius(log_r[None], jnp.asarray(0.3, jnp.float64))
+            return jnp.sum(problem_image(prob, m, name, s) * wts)
+
+        lr, s = jnp.asarray(np.log(0.37)), jnp.asarray(KERNELS[name].shape * 1.3, jnp.float64)
+        g = jax.grad(f, argnums=(0, 1))(lr, s)
+        jf = jax.jacfwd(f, argnums=(0, 1))(lr, s)
+        eps = 1e-6
+        fd = ((f(lr + eps, s) - f(lr - eps, s)) / (2 * eps),
+              (f(lr, s + eps) - f(lr, s - eps)) / (2 * eps))
+        for a, c, e in zip(g, jf, fd, strict=True):
+            assert float(a) == pytest.approx(float(e), rel=1e-6, abs=1e-9)
+            assert float(c) == pytest.approx(float(e), rel=1e-6, abs=1e-9)
+        assert abs(float(g[0])) > 0
+        with jax.debug_nans(True):
+            for log_r in (-60.0, 60.0):
+                for leaf in jax.grad(f, argnums=(0, 1))(jnp.asarray(log_r), s):
+                    assert np.isfinite(float(leaf))
+
+
+@pytest.mark.slow
+def test_support_distances_find_walls_and_edges_of_a_floor():
+    """support_distances on a floor (x in [-100, 100], z in [0, 100]) split by a wall at x = 0
+    and ending at its other sides, and on a plate at y = 30 over it, against the exact distances
+    in each direction to the boundary of the rectangle the point lies in: the wall is found by
+    the tangent rays (a concave edge), the floor's and plate's ends by the probes (convex edges),
+    to within the bisection's resolution R / 128; the plate's underside points see no floor."""
+    quad = [[0, 1, 2], [0, 2, 3]]
+    shapes = (
+        Shape("floor", np.array([[-100, 0, 0], [100, 0, 0], [100, 0, 100], [-100, 0, 100]],
+                                np.float32), np.array(quad, np.int32), "w"),
+        Shape("wall", np.array([[0, 0, 0], [0, 100, 0], [0, 100, 100], [0, 0, 100]],
+                               np.float32), np.array(quad, np.int32), "w"),
+        Shape("plate", np.array([[-90, 30, 60], [-60, 30, 60], [-60, 30, 90], [-90, 30, 90]],
+                                np.float32), np.array(quad, np.int32), "w", emission=(1.0,) * 3),
+    )
+    scene = Scene(shapes=shapes, materials={"w": Material(reflectance=(0.5,) * 3)},
+                  camera=Camera(width=4, height=4))
+    arr = scene_arrays(scene, origin=None)[0]
+    R, D = 40.0, 8
+    # floor points right of the wall, left of it (outside the plate's shadow) and on the plate
+    pts = np.array([[5, 0, 50], [30, 0, 10], [90, 0, 95], [60, 0, 50], [-20, 0, 20],
+                    [-95, 0, 30], [-80, 30, 80], [-62, 30, 62]], np.float32)
+    rects = [(0, 100, 0, 100)] * 4 + [(-100, 0, 0, 100)] * 2 + [(-90, -60, 60, 90)] * 2
+    def check(pts, rects, normal):
+        q = len(pts)
+        n = jnp.asarray(np.tile(np.asarray(normal, np.float32), (q, 1)))
+        vp = VisiblePoints(position=jnp.asarray(pts), normal=n, wo=n,
+                           material=jnp.zeros(q, jnp.int32), beta=jnp.ones((q, 3)),
+                           found=jnp.ones(q, bool), radiance=jnp.zeros((q, 3)))
+        b = np.asarray(jax.jit(lambda a, v: support_distances(a, v, R, directions=D))(arr, vp))
+        s_ax, t_ax = jax.vmap(coordinate_system)(n)
+        ang = 2 * np.pi * (np.arange(D) + 0.5) / D
+        for i, (x0, x1, z0, z1) in enumerate(rects):
+            for d in range(D):
+                t = np.cos(ang[d]) * np.asarray(s_ax[i]) + np.sin(ang[d]) * np.asarray(t_ax[i])
+                ex = [((x1 if t[0] > 0 else x0) - pts[i, 0]) / t[0] if abs(t[0]) > 1e-6
+                      else np.inf,
+                      ((z1 if t[2] > 0 else z0) - pts[i, 2]) / t[2] if abs(t[2]) > 1e-6
+                      else np.inf]
+                expect = min(R, *ex)
+                assert b[i, d] == pytest.approx(expect, abs=R / 128 + 1e-3), (i, d, b[i], expect)
+
+    check(pts, rects, (0, 1, 0))
+    # the plate's underside (facing down, seen from below): nothing of that orientation beyond it
+    check(pts[6:], rects[6:], (0, -1, 0))

@@ -153,3 +153,27 @@ def test_cone_integrator_renders_close_to_path_tracer(box, tmp_path):
         if len(params) == 1:
             assert img[m].mean() == pytest.approx(ref[m].mean(), rel=0.05)
     assert errs[1] < errs[0], errs
+
+
+def test_cone_integrator_boundary_correction(box):
+    """``integrator: cone`` with ``support_directions: 16`` at a large radius (58 mm, 20 % of the
+    bounding-sphere radius, where the plain disc loses much of its mass past the box's edges and
+    corners): the same photons and camera samples (same seed) give a mean over the emitter-free
+    pixels within 3 % of the path-traced reference, closer than without the correction, and a
+    lower MSE."""
+    scene = box["views"]["train"]
+    ref = box["refs"]["train"]
+    m = box["weights"]["train"] > 0
+    stats = {}
+    for d in (0, 16):
+        params = (("num_photons", N_PHOTONS), ("radius", 58.0), ("support_directions", d))
+        s = scene.replace(integrator=IntegratorSettings(type="cone", max_depth=6, spp_per_pass=2,
+                                                        params=params))
+        out = render(s, spp=4, progress=False)
+        assert np.all(np.isfinite(out.image)) and out.stats["nonfinite_samples"] == 0
+        stats[d] = (float(out.image[m].mean() / ref[m].mean()),
+                    float(np.mean((out.image - ref)[m] ** 2)))
+    assert stats[16][0] == pytest.approx(1.0, abs=0.03), stats
+    assert abs(stats[16][0] - 1) < abs(stats[0][0] - 1), stats
+    assert stats[16][1] < stats[0][1], stats
+    print(json.dumps(stats))

@@ -30,6 +30,7 @@ from jax import lax
 from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
+from ..accel import intersect
 from ..geometry.frame import coordinate_system, to_local
 from ..integrators.path import _bsdf, _camera_rays, _dispatch
 from ..materials.base import safe_div
@@ -38,7 +39,7 @@ from ..photons.maps import table_size
 from ..photons.record import Photons
 from ..photons.visible import VisiblePoints, walk
 from ..scene.arrays import SceneArrays
-from .kernels import R_MAX, R_MIN, evaluate, get_kernel
+from .kernels import R_MAX, R_MIN, evaluate, get_kernel, support_fraction
 
 
 def _weights(kernel, d2, r, shape):
@@ -177,6 +178,76 @@ def gather_map(
     )
 
 
+def support_distances(
+    scene: SceneArrays,
+    vp: VisiblePoints,
+    radius: Float[Array, ""] | float,
+    *,
+    directions: int,
+    steps: int = 8,
+    refine: int = 4,
+    cos_min: float = 0.8,
+) -> Float[Array, "Q D"]:
+    """Distance from each visible point to the edge of the surface photons can reach around it,
+    in ``directions`` equally spaced directions of its tangent plane, up to ``radius`` (the
+    boundary correction's geometry, :func:`jaxray.cones.kernels.support_fraction`).
+
+    In each direction ``t`` two kinds of ray query bound it. A ray along ``t`` just above the
+    surface (lifted by ``radius / 1000``) finds a wall that meets it (a concave edge: the floor
+    against a wall, beyond which this surface's photons cannot be). Probes at distance ``rho``
+    along ``t`` look down at the surface from ``h = radius / 1000 + rho / 20`` above it (a
+    tolerance of 3 degrees for curved surfaces) and find where it ends (a convex edge: the top
+    of a box): ``steps`` probes at ``rho_i = (i + 1) radius / steps`` bracket the first one off
+    a surface of about the same orientation (``|dot(n, n')| >= cos_min``, the gather's test),
+    ``refine`` bisections narrow the bracket (to ``radius / (steps 2^refine)``) and its middle
+    is the edge. The distance is the wall's or the edge's, whichever is nearer. Points that
+    found no surface get ``radius``."""
+    q = vp.position.shape[0]
+    dtype = vp.position.dtype
+    R = jnp.asarray(radius, dtype)
+    n_f = facing_normal(vp.normal, vp.wo)
+    s_ax, t_ax = jax.vmap(coordinate_system)(n_f)
+    ang = 2.0 * jnp.pi * (jnp.arange(directions, dtype=dtype) + 0.5) / directions
+    tdir = (jnp.cos(ang)[None, :, None] * s_ax[:, None, :]
+            + jnp.sin(ang)[None, :, None] * t_ax[:, None, :])  # (Q, D, 3)
+    lift = 1e-3 * R
+    active = jnp.broadcast_to(vp.found[:, None], (q, directions))
+    o = jnp.broadcast_to(vp.position[:, None, :] + lift * n_f[:, None, :], tdir.shape)
+    wall = intersect(scene.accel, o.reshape(-1, 3), tdir.reshape(-1, 3), R,
+                     active=active.reshape(-1))
+    t_wall = jnp.where(wall.prim >= 0, wall.t, R).reshape(q, directions)
+
+    def on_surface(rho):  # rho (Q, D, S) -> (Q, D, S) bool
+        h = lift + rho / 20.0
+        po = (vp.position[:, None, None, :] + rho[..., None] * tdir[:, :, None, :]
+              + h[..., None] * n_f[:, None, None, :])
+        pd = jnp.broadcast_to(-n_f[:, None, None, :], po.shape)
+        act = jnp.broadcast_to(active[..., None], rho.shape)
+        hit = intersect(scene.accel, po.reshape(-1, 3), pd.reshape(-1, 3), (2.0 * h).reshape(-1),
+                        active=act.reshape(-1))
+        ng = scene.tri_n[jnp.maximum(hit.prim, 0)].reshape(po.shape)
+        same = jnp.abs(jnp.sum(ng * n_f[:, None, None, :], axis=-1)) >= cos_min
+        return (hit.prim >= 0).reshape(rho.shape) & same
+
+    grid = R * (jnp.arange(steps, dtype=dtype) + 1.0) / steps
+    on = on_surface(jnp.broadcast_to(grid, (q, directions, steps)))
+    first_off = jnp.argmin(on, axis=-1)  # the first probe off the surface (0 if all are on)
+    all_on = jnp.all(on, axis=-1)
+    hi = R * (first_off + 1.0) / steps
+    lo = R * first_off / steps
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        ok = on_surface(mid[..., None])[..., 0]
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, hi = lax.fori_loop(0, refine, bisect, (lo, hi))
+    t_edge = jnp.where(all_on, R, 0.5 * (lo + hi))
+    b = jnp.minimum(t_wall, t_edge)
+    return lax.stop_gradient(jnp.where(vp.found[:, None], b, R))
+
+
 class ConeProblem(eqx.Module):
     """Everything a view's image needs besides the radius model and kernel: constants of a fit."""
 
@@ -187,6 +258,14 @@ class ConeProblem(eqx.Module):
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)
     spp: int = eqx.field(static=True)
+    #: Distance to the surface's edge in D tangent directions (:func:`support_distances`): with
+    #: it, every estimate is divided by the kernel's mass on the surface (boundary correction);
+    #: ``None`` normalises over the whole disc.
+    support: Float[Array, "Q D"] | None = None
+
+    def uncorrected(self) -> ConeProblem:
+        """The same problem without the boundary correction."""
+        return eqx.tree_at(lambda p: p.support, self, None, is_leaf=lambda x: x is None)
 
 
 #: How the photons are split into maps: one map of all of them, or Jensen's caustic map (L S+ D
@@ -275,10 +354,13 @@ def view_problem(
     layout: str = "single",
     direct: bool = False,
     cos_min: float = 0.8,
+    support_directions: int = 0,
 ) -> ConeProblem:
     """Trace the camera's ``spp`` samples per pixel to their visible points and gather each map's
-    neighbours there (``gather_radius``: one radius per map). Jittable; the result is a constant
-    of any fit."""
+    neighbours there (``gather_radius``: one radius per map). With ``support_directions > 0``
+    the problem also holds each point's distance to the surface's edge in that many directions
+    (up to the largest gather radius), and its estimates are boundary corrected. Jittable; the
+    result is a constant of any fit."""
     cam = scene.camera
     vp = camera_points(scene, key=key, spp=spp, max_depth=max_depth, direct=direct)
     members = map_members(photons, layout, direct)
@@ -286,8 +368,13 @@ def view_problem(
         gather_map(scene, vp, photons, mem, gather_radius=R, k=k, cos_min=cos_min)
         for mem, R in zip(members, gather_radius, strict=True)
     )
+    support = None
+    if support_directions > 0:
+        R_max = jnp.max(jnp.stack([jnp.asarray(R, vp.position.dtype) for R in gather_radius]))
+        support = support_distances(scene, vp, R_max, directions=support_directions,
+                                    cos_min=cos_min)
     return ConeProblem(maps=maps, base=lax.stop_gradient(vp.radiance), width=cam.width,
-                       height=cam.height, spp=spp)
+                       height=cam.height, spp=spp, support=support)
 
 
 # --------------------------------------------------------------------------------------------
@@ -439,7 +526,10 @@ def problem_image(
     shape = jnp.asarray(shape, problem.base.dtype)
     radiance = problem.base
     for mp, r in zip(problem.maps, model.radii(problem), strict=True):
-        radiance = radiance + kernel_sum(kernel, mp.dist2, jnp.minimum(r, mp.gather_radius),
-                                         shape, mp.contrib)
+        r = jnp.minimum(r, mp.gather_radius)
+        est = kernel_sum(kernel, mp.dist2, r, shape, mp.contrib)
+        if problem.support is not None:
+            est = est / support_fraction(get_kernel(kernel), problem.support, r, shape)[:, None]
+        radiance = radiance + est
     img = radiance.reshape(problem.height, problem.width, problem.spp, 3)
     return jnp.mean(img, axis=2)

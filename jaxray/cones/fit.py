@@ -18,6 +18,7 @@ kernel it is ``-2 E / r``, always negative, whatever the true optimum).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -63,9 +64,14 @@ class FitResult:
     #: Levenberg-Marquardt evaluates one point per step, rejected trial steps included): the loss
     #: curve.
     history: list = dataclasses.field(default_factory=list)
+    #: Directions of the boundary correction the views were fitted with (0: none).
+    support_directions: int = 0
 
     def params(self) -> dict:
-        return dict(self.model.describe(), kernel=self.kernel, shape=self.shape)
+        out = dict(self.model.describe(), kernel=self.kernel, shape=self.shape)
+        if self.support_directions:
+            out["support_directions"] = self.support_directions
+        return out
 
     def to_json(self) -> dict:
         return {
@@ -126,6 +132,9 @@ def _check(problems, references, model, kernel, weights):
         )
     if weights is not None and len(weights) != len(problems):
         raise ConfigError(f"fit_radius: {len(weights)} weight maps for {len(problems)} views")
+    if len({None if p.support is None else p.support.shape[1] for p in problems}) > 1:
+        raise ConfigError("fit_radius: the views mix boundary-corrected and uncorrected problems "
+                          "(ConeProblem.support); fit one kind")
     for i, (p, ref) in enumerate(zip(problems, references, strict=True)):
         if weights is not None and tuple(np.shape(weights[i])) != (p.height, p.width):
             raise ConfigError(
@@ -144,6 +153,49 @@ def _check(problems, references, model, kernel, weights):
                 f"{n} radii"
             )
     return K
+
+
+#: The history list of the fit in progress and its loss scale (the solver's host callback
+#: appends to the innermost): the solve itself is one module-level compiled function, so a fit
+#: with the same shapes, model structure and settings reuses its compilation.
+_HISTORY: list[tuple[list, float]] = []
+
+
+def _record(loss):
+    if _HISTORY:
+        history, scale2 = _HISTORY[-1]
+        history.append(float(loss) * scale2)  # the weighted MSE
+
+
+def _unpack(y, static, lo, fit_shape, shape0):
+    p, log_s = y
+    s = lo + jnp.exp(log_s) if fit_shape else shape0
+    return eqx.combine(p, static), s
+
+
+def _residuals(y, args, static, kernel, lo, fit_shape):
+    probs, rs, sw, (shape0, scale, sqrt_n) = args
+    m, s = _unpack(y, static, lo, fit_shape, shape0)
+    out = [((problem_image(p, m, kernel, s) - r) * (w * scale)).ravel()
+           for p, r, w in zip(probs, rs, sw, strict=True)]
+    res = jnp.concatenate(out) / sqrt_n
+    jax.debug.callback(_record, jnp.sum(lax.stop_gradient(res) ** 2))
+    return res
+
+
+@eqx.filter_jit
+def _solve(y0, args, static, *, kernel, lo, fit_shape, solver, rtol, atol, max_steps):
+    fn = functools.partial(_residuals, static=static, kernel=kernel, lo=lo, fit_shape=fit_shape)
+    if solver == "lm":
+        return optx.least_squares(fn, optx.LevenbergMarquardt(rtol=rtol, atol=atol), y0, args,
+                                  max_steps=max_steps, throw=False)
+
+    def objective(y, args):
+        res = fn(y, args)
+        return jnp.sum(res * res)
+
+    return optx.minimise(objective, optx.BFGS(rtol=rtol, atol=atol), y0, args,
+                         max_steps=max_steps, throw=False)
 
 
 def fit_radius(
@@ -181,52 +233,21 @@ def fit_radius(
     sqrt_w = [jnp.sqrt(w)[..., None] for w in ws]
     params, static = eqx.partition(model, eqx.is_inexact_array)
     y0 = (params, jnp.log(jnp.asarray(shape0 - lo, jnp.float32)))
-
-    def unpack(y):
-        p, log_s = y
-        s = lo + jnp.exp(log_s) if fit_shape else jnp.asarray(shape0, jnp.float32)
-        return eqx.combine(p, static), s
-
+    consts = (jnp.asarray(shape0, jnp.float32), jnp.asarray(scale, jnp.float32),
+              jnp.asarray(math.sqrt(max(n_total, 1.0)), jnp.float32))
+    args = (tuple(problems), tuple(refs), tuple(sqrt_w), consts)
     history: list[float] = []
-
-    def record(loss):
-        history.append(float(loss) * rms * rms)  # the weighted MSE
-
-    def residuals(y, args):
-        probs, rs, sw = args
-        m, s = unpack(y)
-        out = []
-        for p, r, w in zip(probs, rs, sw, strict=True):
-            out.append(((problem_image(p, m, kernel, s) - r) * (w * scale)).ravel())
-        res = jnp.concatenate(out) / math.sqrt(max(n_total, 1.0))
-        jax.debug.callback(record, jnp.sum(lax.stop_gradient(res) ** 2))
-        return res
-
-    def objective(y, args):
-        res = residuals(y, args)
-        return jnp.sum(res * res)
-
-    args = (tuple(problems), tuple(refs), tuple(sqrt_w))
-    if solver == "lm":
-        solve = eqx.filter_jit(
-            lambda y0, args: optx.least_squares(
-                residuals, optx.LevenbergMarquardt(rtol=rtol, atol=atol), y0, args,
-                max_steps=max_steps, throw=False,
-            )
-        )
-    else:
-        solve = eqx.filter_jit(
-            lambda y0, args: optx.minimise(
-                objective, optx.BFGS(rtol=rtol, atol=atol), y0, args,
-                max_steps=max_steps, throw=False,
-            )
-        )
+    _HISTORY.append((history, rms * rms))
+    try:
+        t0 = time.perf_counter()
+        sol = _solve(y0, args, static, kernel=kernel, lo=lo, fit_shape=fit_shape, solver=solver,
+                     rtol=rtol, atol=atol, max_steps=max_steps)
+        jax.block_until_ready(sol.value)
+        elapsed = time.perf_counter() - t0
+    finally:
+        _HISTORY.pop()
+    fitted, s = _unpack(sol.value, static, lo, fit_shape, consts[0])
     initial = mse(problems, references, model, kernel, shape0, weights)
-    t0 = time.perf_counter()
-    sol = solve(y0, args)
-    jax.block_until_ready(sol.value)
-    elapsed = time.perf_counter() - t0
-    fitted, s = unpack(sol.value)
     at_edge = any(
         bool(np.any(r >= 0.99 * float(mp.gather_radius)))
         for p in problems
@@ -245,6 +266,8 @@ def fit_radius(
         at_gather_radius=at_edge,
         truncated_fraction=truncated_fraction(problems, fitted),
         history=history,
+        support_directions=0 if problems[0].support is None else int(
+            problems[0].support.shape[1]),
     )
 
 
@@ -278,7 +301,8 @@ def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: 
 
 _FIT_KEYS = ("scene", "width", "height", "photons", "spp", "k", "gather_radius", "kernel", "shape",
              "fit_shape", "model", "radius", "alpha", "maps", "direct", "solver", "max_steps",
-             "reference", "views", "fresh_photon_seed", "max_depth")  # fmt: skip
+             "reference", "views", "fresh_photon_seed", "max_depth",
+             "support_directions")  # fmt: skip
 _PHOTON_KEYS = ("num", "seed")
 _REF_KEYS = ("spp", "seed")
 _VIEW_KEYS = ("origin", "target", "up", "fov")
@@ -318,6 +342,8 @@ class FitConfig:
     max_steps: int = 60
     reference_spp: int = 256
     reference_seed: int = 11
+    #: Directions of the boundary correction (0: off).
+    support_directions: int = 0
     train: tuple = (View(),)
     held_out: tuple = ()
 
@@ -353,9 +379,11 @@ def load_fit_config(path) -> FitConfig:
         d = _mapping(doc, at, "a fit config mapping (scene: ..., views: ...)")
         _check_keys(d, _FIT_KEYS, at, required=("scene",))
         kw: dict = {"scene": _str(d["scene"], at.key(d, "scene"))}
-        for name in ("width", "height", "spp", "k", "max_steps", "max_depth", "fresh_photon_seed"):
+        for name in ("width", "height", "spp", "k", "max_steps", "max_depth", "fresh_photon_seed",
+                     "support_directions"):
             if name in d:
-                kw[name] = _int(d[name], at.key(d, name), lo=0 if "seed" in name else 1)
+                kw[name] = _int(d[name], at.key(d, name),
+                                lo=0 if name in ("fresh_photon_seed", "support_directions") else 1)
         for name in ("gather_radius", "alpha"):
             if name in d:
                 kw[name] = _num(d[name], at.key(d, name), lo=0 if name == "gather_radius" else None)
@@ -480,7 +508,7 @@ def run_fit_config(cfg: FitConfig, out, *, source: str = "<config>") -> dict:
     while True:
         problem = jax.jit(lambda a, ph, key, R, k=k: view_problem(
             a, ph, key=key, spp=cfg.spp, max_depth=cfg.max_depth, gather_radius=(R,) * n_maps,
-            k=k, layout=cfg.maps, direct=cfg.direct))
+            k=k, layout=cfg.maps, direct=cfg.direct, support_directions=cfg.support_directions))
         probs = {s: [problem(a, photons, jax.random.key(100 + i), R) for i, a in enumerate(v)]
                  for s, v in arrays.items()}
         weights = {k: [emitter_free_weights(p, e) for p, e in zip(v, emitted[k], strict=True)]

@@ -60,6 +60,10 @@ class Kernel:
     mass: Callable
     #: dm/ds.
     dmass_ds: Callable
+    #: P(u, s) = int_0^u p(v, s) dv on 0 <= u <= 1 (P(1, s) = m(s), except for
+    #: ``gaussian_naive``): the kernel's mass within ``d <= sqrt(u) r``, for the boundary
+    #: correction (:func:`support_fraction`).
+    integral: Callable
     #: Default shape parameter.
     shape: float
     #: Whether the kernel vanishes at d = r (estimates continuous in r; pathwise gradients exact).
@@ -109,6 +113,7 @@ KERNELS: dict[str, Kernel] = {
         dprofile_ds=_zero,
         mass=_one,
         dmass_ds=_zero_s,
+        integral=lambda u, s: u * jnp.ones_like(s),
         shape=1.0,
         continuous=False,
         has_shape=False,
@@ -120,6 +125,7 @@ KERNELS: dict[str, Kernel] = {
         dprofile_ds=lambda u, s: jnp.sqrt(u) / (s * s),
         mass=lambda s: 1.0 - 2.0 / (3.0 * s),
         dmass_ds=lambda s: 2.0 / (3.0 * s * s),
+        integral=lambda u, s: u - 2.0 / 3.0 * u**1.5 / s,  # u**1.5: finite derivative at 0
         shape=1.0,
         continuous=True,
         has_shape=True,
@@ -131,6 +137,7 @@ KERNELS: dict[str, Kernel] = {
         dprofile_ds=_zero,
         mass=lambda s: 0.5 * jnp.ones_like(s),
         dmass_ds=_zero_s,
+        integral=lambda u, s: (u - 0.5 * u * u) * jnp.ones_like(s),
         shape=1.0,
         continuous=True,
         has_shape=False,
@@ -142,6 +149,7 @@ KERNELS: dict[str, Kernel] = {
         dprofile_ds=lambda u, s: -0.5 * u * jnp.exp(-0.5 * s * u) + 0.5 * jnp.exp(-0.5 * s),
         mass=_gauss_mass,
         dmass_ds=_gauss_dmass,
+        integral=lambda u, s: 2.0 / s * (1.0 - jnp.exp(-0.5 * s * u)) - u * jnp.exp(-0.5 * s),
         shape=4.0,
         continuous=True,
         has_shape=True,
@@ -153,6 +161,7 @@ KERNELS: dict[str, Kernel] = {
         dprofile_ds=lambda u, s: -0.5 * u * jnp.exp(-0.5 * s * u),
         mass=_trunc_mass,
         dmass_ds=_trunc_dmass,
+        integral=lambda u, s: 2.0 / s * (1.0 - jnp.exp(-0.5 * s * u)),
         shape=_BETA_NAIVE,
         continuous=False,
         has_shape=True,
@@ -172,6 +181,9 @@ KERNELS: dict[str, Kernel] = {
         dprofile_ds=_zero,
         mass=_one,
         dmass_ds=_zero_s,
+        integral=lambda u, s: _ALPHA_NAIVE
+        * (u - (u - 2.0 / _BETA_NAIVE * (1.0 - jnp.exp(-0.5 * _BETA_NAIVE * u))) / _NAIVE_DEN)
+        * jnp.ones_like(s),
         shape=_BETA_NAIVE,
         continuous=False,
         has_shape=False,
@@ -203,3 +215,25 @@ def evaluate(kernel: Kernel, d2, r, shape):
     us = jnp.where(inside, u, 0.0)
     norm = 1.0 / (jnp.pi * r2 * kernel.mass(shape))
     return jnp.where(inside, kernel.profile(us, shape) * norm, 0.0)
+
+
+def support_fraction(kernel: Kernel, support, r, shape):
+    """The fraction of the kernel's mass that lies on the surface around each point, for the
+    boundary correction: near an edge or a corner part of the disc of radius ``r`` is off the
+    surface, no photon can land there, and an estimate normalised over the whole disc is biased
+    low by exactly this fraction (for a locally constant density). ``support`` (Q, D) holds the
+    distance from each point to the surface's edge in ``D`` equally spaced directions of its
+    tangent plane (the region is taken star-shaped around the point: in the sector of direction
+    ``d`` it reaches ``b_d``), so the fraction is ``(1 / D) sum_d P(min(1, b_d / r)^2) / P(1)``
+    with ``P`` the kernel's radial integral. Continuous and differentiable in ``r`` and the
+    shape (the kink at ``r = b_d`` has one-sided derivatives); in (0, 1]."""
+    rc = jnp.clip(r, R_MIN, R_MAX)[:, None]
+    t = jnp.minimum(support / rc, 1.0)
+    frac = jnp.mean(kernel.integral(t * t, shape), axis=1) / kernel.integral(
+        jnp.ones_like(shape), shape)
+    return jnp.clip(frac, SUPPORT_MIN, 1.0)
+
+
+#: Smallest support fraction the boundary correction divides by (a point in a 90-degree corner
+#: keeps 1/4 of the disc; only a point on a sliver of surface would get less).
+SUPPORT_MIN = 0.05

@@ -17,7 +17,9 @@ kernel and shape are used too). Without any, Jensen's / Mitsuba 0.6's defaults: 
 1.25 % (caustic) of the scene's bounding-sphere radius. Rendering sums over *every* photon within
 the radius (``jaxray.photons.grid.accumulate``; only fits need bounded neighbour lists). The
 adaptive model's pilot density counts the photons within ``gather_radius`` (default twice the
-base radius), to which its radii are clipped.
+base radius), to which its radii are clipped. ``support_directions: 16`` turns on the boundary
+correction (each estimate divided by the kernel's mass on the surface around the point, from the
+surface's edges in that many directions; a ``radius_file`` fitted with it turns it on).
 """
 
 from __future__ import annotations
@@ -36,8 +38,9 @@ from ..cones.estimate import (
     camera_points,
     fixed_radius_estimate,
     map_members,
+    support_distances,
 )
-from ..cones.kernels import KERNELS
+from ..cones.kernels import KERNELS, support_fraction
 from ..photons.maps import scene_diagonal
 from ..photons.tracing import trace_photons
 from ..scene.arrays import SceneArrays
@@ -74,6 +77,9 @@ class ConeIntegrator(eqx.Module):
     maps: str = eqx.field(static=True)
     direct: bool = eqx.field(static=True)
     cos_min: float = eqx.field(static=True)
+    #: Directions of the boundary correction (0: off): estimates are divided by the kernel's
+    #: mass on the surface (``jaxray.cones.estimate.support_distances``).
+    support_directions: int = eqx.field(static=True)
 
     def __init__(
         self,
@@ -90,12 +96,14 @@ class ConeIntegrator(eqx.Module):
         maps: str = "single",
         direct: bool = False,
         cos_min: float = 0.8,
+        support_directions: int = 0,
     ):
         self.radius_file = str(radius_file)
         if self.radius_file:
             spec = self._read_fit(self.radius_file)
             kernel = spec.get("kernel", kernel)
             shape = spec.get("shape", shape)
+            support_directions = spec.get("support_directions", support_directions)
             radius_model = spec["model"]
             radius = spec["radius"]
             alpha = spec.get("alpha", 0.0)
@@ -111,7 +119,7 @@ class ConeIntegrator(eqx.Module):
         if model not in RADIUS_MODELS:
             raise ValueError(f"radius_model is {model!r}; expected one of {RADIUS_MODELS}")
         for name, v, lo in (("max_depth", max_depth, 1), ("num_photons", num_photons, 1),
-                            ("rr_depth", rr_depth, 1)):
+                            ("rr_depth", rr_depth, 1), ("support_directions", support_directions, 0)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} is {v!r}; expected an integer >= {lo}")
         self.max_depth, self.rr_depth, self.num_photons = max_depth, rr_depth, num_photons
@@ -123,6 +131,7 @@ class ConeIntegrator(eqx.Module):
         self.maps = maps
         self.direct = bool(direct)
         self.cos_min = float(cos_min)
+        self.support_directions = support_directions
 
     @staticmethod
     def _read_fit(path: str) -> dict:
@@ -164,19 +173,28 @@ class ConeIntegrator(eqx.Module):
                            direct=self.direct)
         q = vp.position.shape[0]
         radiance = vp.radiance
-        for i, member in enumerate(map_members(photons, self.maps, self.direct)):
+        members = map_members(photons, self.maps, self.direct)
+        rqs = []
+        for i, member in enumerate(members):
             if self.radius_model == "adaptive":
                 R = jnp.maximum(self.gather_radius, r[i]) if self.gather_radius > 0 else 2.0 * r[i]
                 cnt = fixed_radius_estimate(scene, vp, photons, member, jnp.full((q,), R),
                                             kernel=self.kernel, shape=self.shape,
                                             cos_min=self.cos_min, weighted=False)[:, 0]
                 model = AdaptiveRadius(jnp.log(r), jnp.asarray(self.alpha, r.dtype))
-                rq = jnp.minimum(model.radius_from_density(i, cnt / (jnp.pi * R * R)), R)
+                rqs.append(jnp.minimum(model.radius_from_density(i, cnt / (jnp.pi * R * R)), R))
             else:
-                rq = jnp.full((q,), r[i])
-            radiance = radiance + fixed_radius_estimate(
-                scene, vp, photons, member, rq, kernel=self.kernel, shape=self.shape,
-                cos_min=self.cos_min)
+                rqs.append(jnp.full((q,), r[i]))
+        if self.support_directions > 0:
+            support = support_distances(scene, vp, jnp.max(jnp.stack(rqs)),
+                                        directions=self.support_directions, cos_min=self.cos_min)
+        for member, rq in zip(members, rqs, strict=True):
+            est = fixed_radius_estimate(scene, vp, photons, member, rq, kernel=self.kernel,
+                                        shape=self.shape, cos_min=self.cos_min)
+            if self.support_directions > 0:
+                est = est / support_fraction(KERNELS[self.kernel], support, rq,
+                                             jnp.asarray(self.shape, rq.dtype))[:, None]
+            radiance = radiance + est
         img = jnp.mean(radiance.reshape(scene.camera.height, scene.camera.width, spp, 3), axis=2)
         img = img * spp
         bad = ~jnp.isfinite(img)
