@@ -32,6 +32,10 @@ def _mesh(kind, seed=0, n=3000):
     elif kind == "duplicates":  # many copies of a few triangles: equal centroids, median splits
         base = rng.normal(size=(5, 3, 3))
         V = base[rng.integers(0, 5, size=n)].reshape(-1, 3)
+    elif kind == "outlier":  # one triangle far from a cluster: split off alone as a leaf
+        V = rng.normal(size=(n, 3, 3))
+        V[0] += 100.0
+        V = V.reshape(-1, 3)
     elif kind == "degenerate":  # a third zero-area, mixed with good ones
         V = rng.normal(size=(n, 3, 3))
         V[::3, 2] = V[::3, 0]
@@ -51,8 +55,22 @@ def _tri_boxes(arrs):
 @pytest.mark.parametrize("kind", ["bunny", "random", "duplicates", "degenerate"])
 @pytest.mark.parametrize("leaf_size", [1, 4])
 def test_tree_invariants(kind, leaf_size):
+    V, F = _mesh(kind)  # the bunny's top levels (> 8192 triangles) bin a sample
+    _assert_valid_tree(V, F, build_bvh_arrays(V, F, leaf_size=leaf_size), leaf_size)
+
+
+@pytest.mark.parametrize("kind", ["random", "duplicates", "degenerate", "outlier"])
+@pytest.mark.parametrize("leaf_size", [1, 4])
+def test_tree_invariants_sampled_binning(kind, leaf_size):
+    """Nodes above ``bin_sample`` triangles choose their split from a sample; their children's
+    boxes are still the exact bounds of all their triangles, also where the median fallback
+    ("duplicates") or a leaf child ("outlier": the root splits off the far triangle) occurs."""
     V, F = _mesh(kind)
-    arrs = build_bvh_arrays(V, F, leaf_size=leaf_size)
+    arrs = build_bvh_arrays(V, F, leaf_size=leaf_size, bin_sample=64)
+    _assert_valid_tree(V, F, arrs, leaf_size)
+
+
+def _assert_valid_tree(V, F, arrs, leaf_size):
     tree, st = arrs["tree"], arrs["stats"]
     left, start, count, lo, hi = (tree[k] for k in ("left", "start", "count", "lo", "hi"))
     keep = np.nonzero(valid_faces(V, F))[0]
@@ -123,18 +141,34 @@ def _root_sah_reference(V, F, bins):
     return best
 
 
-@pytest.mark.parametrize("kind", ["bunny", "random"])
-def test_root_split_is_the_binned_sah_minimum(kind):
-    V, F = _mesh(kind)
-    arrs = build_bvh_arrays(V, F, bins=16)
-    tree = arrs["tree"]
+def _root_cost(tree):
     a = tree["left"][0]
     cost = 0.0
     for i in (a, a + 1):
         e = tree["hi"][i].astype(np.float64) - tree["lo"][i]
         cost += (e[0] * e[1] + e[1] * e[2] + e[2] * e[0]) * tree["count"][i]
-    ref = _root_sah_reference(V, F, 16)
-    assert cost == pytest.approx(ref, rel=1e-5)
+    return cost
+
+
+@pytest.mark.parametrize("kind", ["bunny", "random"])
+def test_root_split_is_the_binned_sah_minimum(kind):
+    V, F = _mesh(kind)
+    arrs = build_bvh_arrays(V, F, bins=16, bin_sample=0)  # every triangle binned
+    assert _root_cost(arrs["tree"]) == pytest.approx(_root_sah_reference(V, F, 16), rel=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["bunny", "random"])
+def test_sampled_binning_is_close_to_the_exact_one(kind):
+    """Binning 2048 evenly spaced triangles of every larger node: the root split costs within 3%
+    of the exact binned-SAH minimum and the whole tree's SAH cost is within 1.5% of the tree
+    built from all triangles (measured: <= 1.4% and <= 0.1%)."""
+    V, F = _mesh(kind, n=40000)
+    assert len(F) > 4 * 2048
+    exact = build_bvh_arrays(V, F, bins=16, bin_sample=0)
+    sampled = build_bvh_arrays(V, F, bins=16, bin_sample=2048)
+    assert _root_cost(sampled["tree"]) <= 1.03 * _root_sah_reference(V, F, 16)
+    ratio = sampled["stats"]["sah_cost"] / exact["stats"]["sah_cost"]
+    assert abs(ratio - 1) < 0.015
 
 
 @pytest.mark.parametrize("kind", ["bunny", "duplicates"])
@@ -161,3 +195,9 @@ def test_valid_faces_halves_in_threads():
         n = arrs["stats"]["n_triangles"]
         np.testing.assert_array_equal(np.sort(arrs["tris"][:n, 9].view(np.int32)), keep)
     np.testing.assert_array_equal(one["nodes"], two["nodes"])
+
+
+def test_bin_sample_must_be_zero_or_at_least_two():
+    V, F = _mesh("random", n=50)
+    with pytest.raises(ValueError, match="bin_sample must be 0"):
+        build_bvh_arrays(V, F, bin_sample=1)

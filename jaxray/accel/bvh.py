@@ -99,23 +99,21 @@ def _sweep(bins, op, reverse):
     return out
 
 
-def _binned_sah(w_lo, w_hi, cnt, offsets, B, area_dt, pool=None):
+def _binned_sah(c, w_lo, w_hi, cnt, cmin, scale, B, area_dt, pool=None):
     """Best binned-SAH split of every open node at once (Wald 2007, pbrt-v4 ``BVHAggregate``):
     ``B`` bins of equal width over the centroid range on each axis, the cost
     ``A(left) N(left) + A(right) N(right)`` at every bin boundary from prefix/suffix sweeps.
 
-    ``w_lo, w_hi`` (3, m): the triangle boxes of the ``k`` nodes, node after node (``cnt``
-    triangles each from ``offsets``). Returns per node the best axis, bin boundary (the left side
-    takes bins ``<= split``) and cost (``inf`` where no boundary has triangles on both sides), the
-    exact boxes of both sides (2, k, 3) each, and every triangle's bin key ``bin * k + node`` on
-    each axis (3, m). With a thread ``pool``, the binning runs as six jobs (axis x half).
+    ``w_lo, w_hi`` (3, m): the boxes of the triangles binned for the ``k`` nodes, node after node
+    (``cnt`` each), ``c = w_lo + w_hi``; a triangle's bin on axis ``a`` is
+    ``(c[a] - cmin[a, node]) * scale[a, node]`` (``cmin, scale`` (3, k)) truncated, at most
+    ``B - 1``. Returns per node the best axis, bin boundary (the left side takes bins
+    ``<= split``) and cost (``inf`` where no boundary has triangles on both sides), the boxes of
+    both sides (2, k, 3) each (exact bounds of the binned triangles), and every triangle's bin key
+    ``bin * k + node`` on each axis (3, m). With a thread ``pool``, the binning runs as six jobs
+    (axis x half).
     """
     k = len(cnt)
-    c = w_lo + w_hi  # twice the centroids: the bin of a triangle does not depend on the factor
-    cmin = np.minimum.reduceat(c, offsets, axis=1)
-    cmax = np.maximum.reduceat(c, offsets, axis=1)
-    ext = cmax - cmin
-    scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
     seg = np.repeat(np.arange(k), cnt)
     keys = np.empty(c.shape, np.int64)  # intp: no index casts in bincount and ufunc.at
 
@@ -179,12 +177,20 @@ def _binned_sah(w_lo, w_hi, cnt, offsets, B, area_dt, pool=None):
     return best_axis, best_split, best_cost, box_l, box_r, keys
 
 
+def _ranges(starts, counts):
+    """``concatenate([arange(s, s + n) for s, n in zip(starts, counts)])``, vectorised."""
+    out = np.repeat(starts - np.cumsum(counts) + counts, counts)
+    out += np.arange(len(out))
+    return out
+
+
 #: Open nodes at which the build forks into independent subtree jobs (see ``build_bvh_arrays``)
 _FORK_OPEN = 8
 
 
 def _split_levels(
-    w_lo, w_hi, w_id, start, count, order, leaf_size, bins, area_dt, stop_open=None, pool=None
+    w_lo, w_hi, w_id, start, count, order, leaf_size, bins, area_dt, sample, stop_open=None,
+    pool=None,
 ):
     """Split the nodes ``(start, count)`` (over rows of ``order``) and all their descendants by
     binned SAH, one tree level per step, every node of a level at once.
@@ -214,36 +220,71 @@ def _split_levels(
         total = int(cnt.sum())
         offsets = np.zeros(k, np.int64)
         np.cumsum(cnt[:-1], out=offsets[1:])
-        best_axis, best_split, best_cost, box_l, box_r, keys = _binned_sah(
-            w_lo, w_hi, cnt, offsets, B, area_dt, pool
-        )
-        # side of every triangle: its bin on the node's best axis against the best split
-        ax_e = np.repeat(best_axis, cnt)
-        kb = np.where(ax_e == 0, keys[0], np.where(ax_e == 1, keys[1], keys[2]))
-        go_left = kb <= np.repeat(best_split * k + np.arange(k), cnt)
-        local = np.arange(total) - np.repeat(offsets, cnt)
+        c = w_lo + w_hi  # twice the centroids: a triangle's bin does not depend on the factor
+        cmin = np.minimum.reduceat(c, offsets, axis=1)
+        ext = np.maximum.reduceat(c, offsets, axis=1) - cmin
+        scale = np.where(ext > 0, B / np.where(ext > 0, ext, 1), 0).astype(c.dtype)
+        del ext
+        sampled = np.asarray(cnt > sample) if sample else np.zeros(k, bool)
+        if sampled.any():
+            # a node of more than `sample` triangles is binned over `sample` of them, evenly
+            # spaced in the working order (mesh order, stably partitioned: spread over the
+            # node); its children's boxes come from all their triangles below
+            cnt_s = np.where(sampled, sample, cnt)
+            off_s = np.zeros(k, np.int64)
+            np.cumsum(cnt_s[:-1], out=off_s[1:])
+            seg_s = np.repeat(np.arange(k), cnt_s)
+            pick = np.arange(len(seg_s)) - off_s[seg_s]
+            pick *= cnt[seg_s]
+            pick //= cnt_s[seg_s]
+            pick += offsets[seg_s]
+            del seg_s
+            s_lo, s_hi = np.take(w_lo, pick, axis=1), np.take(w_hi, pick, axis=1)
+            best_axis, best_split, best_cost, box_l, box_r, _ = _binned_sah(
+                np.take(c, pick, axis=1), s_lo, s_hi, cnt_s, cmin, scale, B, area_dt, pool
+            )
+            del pick, s_lo, s_hi
+            # every triangle's bin on its node's best axis (the binning's arithmetic): left
+            # where bin <= split, i.e. t < split + 1
+            sel = np.repeat(best_axis * total, cnt)
+            sel += np.arange(total)
+            t = c.ravel()[sel]
+            rows = np.arange(k)
+            t -= np.repeat(cmin[best_axis, rows], cnt)
+            t *= np.repeat(scale[best_axis, rows], cnt)
+            go_left = t < np.repeat((best_split + 1).astype(t.dtype), cnt)
+            del sel, t
+        else:
+            best_axis, best_split, best_cost, box_l, box_r, keys = _binned_sah(
+                c, w_lo, w_hi, cnt, cmin, scale, B, area_dt, pool
+            )
+            # side of every triangle: its bin on the node's best axis (keys[axis] flat) against
+            # the best split
+            sel = np.repeat(best_axis * total, cnt)
+            sel += np.arange(total)
+            go_left = keys.ravel()[sel] <= np.repeat(best_split * k + np.arange(k), cnt)
+            del sel, keys
+        del c
         fallback = ~np.isfinite(best_cost)  # all centroids in one bin: split the range in half
         if fallback.any():
-            fb_e = np.repeat(fallback, cnt)
-            go_left[fb_e] = (local < np.repeat(cnt // 2, cnt))[fb_e]
-        # stable partition inside every node: rank of each triangle within its child
-        cl = np.cumsum(go_left, dtype=np.int64)
+            fb = np.nonzero(np.repeat(fallback, cnt))[0]
+            fb_node = np.repeat(np.arange(k), cnt)[fb]
+            go_left[fb] = fb - offsets[fb_node] < cnt[fb_node] // 2
+        # stable partition inside every node
+        cl = np.cumsum(go_left)  # lefts up to and including each triangle
         base = cl[offsets] - go_left[offsets]  # lefts before each node
         n_left = np.append(base[1:], cl[-1]) - base
-        lb = cl - np.repeat(base, cnt)  # lefts up to and including this triangle
-        rank = np.where(go_left, lb - 1, local - lb)
         ch_count = np.stack([n_left, cnt - n_left], axis=1).reshape(-1)
         ch_start = np.stack([open_start, open_start + n_left], axis=1).reshape(-1)
-        child = 2 * np.repeat(np.arange(k), cnt) + ~go_left
         ch_lo = np.stack([box_l[0], box_r[0]], axis=1).reshape(-1, 3)
         ch_hi = np.stack([box_l[1], box_r[1]], axis=1).reshape(-1, 3)
         if fallback.any():  # exact boxes of median-split children from their triangles
             fc = np.repeat(fallback, 2)
             ch_lo[fc], ch_hi[fc] = np.inf, -np.inf
-            sel = child[fb_e]
+            fb_child = 2 * fb_node + ~go_left[fb]
             for ax in range(3):
-                np.minimum.at(ch_lo[:, ax], sel, w_lo[ax][fb_e])
-                np.maximum.at(ch_hi[:, ax], sel, w_hi[ax][fb_e])
+                np.minimum.at(ch_lo[:, ax], fb_child, w_lo[ax][fb])
+                np.maximum.at(ch_hi[:, ax], fb_child, w_hi[ax][fb])
         # new working set: triangles of the open children first (child after child), those of
         # leaf children after them; one inverse permutation moves everything
         ch_open = ch_count > leaf_size
@@ -254,21 +295,48 @@ def _split_levels(
         leaf0 = np.zeros(2 * k, np.int64)
         np.cumsum((ch_count - sizes)[:-1], out=leaf0[1:])
         dst0 = np.where(ch_open, dst0, m_open + leaf0)
+        # destination: the child's first slot plus the triangle's rank in the child (a left
+        # triangle's: the lefts before it in its node; a right one's: the rights before it)
+        ids = np.arange(total)
+        dst = np.where(
+            go_left,
+            np.repeat(dst0[0::2] - base - 1, cnt) + cl,
+            np.repeat(dst0[1::2] - offsets + base, cnt) + (ids - cl),
+        )
         src = np.empty(total, np.int64)
-        src[dst0[child] + rank] = np.arange(total)
+        src[dst] = ids
+        del dst, cl, go_left
         if m_open < total:  # triangles of new leaves: to their final place
             leaves_c = np.nonzero(~ch_open & (ch_count > 0))[0]
-            pos = np.repeat(ch_start[leaves_c] - (m_open + leaf0[leaves_c]), ch_count[leaves_c])
-            pos += np.arange(m_open, total)
-            order[pos] = w_id[src[m_open:]]
+            order[_ranges(ch_start[leaves_c], ch_count[leaves_c])] = w_id[src[m_open:]]
+        if sampled.any():  # exact boxes of sampled nodes' leaf children from their triangles
+            lc = np.nonzero(np.repeat(sampled, 2) & ~ch_open & (ch_count > 0))[0]
+            ch_lo[lc], ch_hi[lc] = np.inf, -np.inf
+            el = src[_ranges(dst0[lc], ch_count[lc])]
+            lc_e = np.repeat(lc, ch_count[lc])
+            for ax in range(3):
+                np.minimum.at(ch_lo[:, ax], lc_e, w_lo[ax][el])
+                np.maximum.at(ch_hi[:, ax], lc_e, w_hi[ax][el])
         stay = src[:m_open]
         w_lo, w_hi, w_id = np.take(w_lo, stay, axis=1), np.take(w_hi, stay, axis=1), w_id[stay]
+        if sampled.any():  # ... and of their open children, contiguous in the new working set
+            oc = np.nonzero(ch_open)[0]
+            sel = np.nonzero(np.repeat(sampled, 2)[oc])[0]
+            ch_lo[oc[sel]] = np.minimum.reduceat(w_lo, dst0[oc], axis=1).T[sel]
+            ch_hi[oc[sel]] = np.maximum.reduceat(w_hi, dst0[oc], axis=1).T[sel]
         levels.append((ch_start, ch_count, ch_lo, ch_hi))
         start, count = ch_start, ch_count
 
 
-def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.0, threads=None):
+def build_bvh_arrays(
+    vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.0, threads=None, bin_sample=8192
+):
     """Host build. Returns a dict of numpy arrays and stats.
+
+    A node of more than ``bin_sample`` triangles (0: none) picks its split from the bins of
+    ``bin_sample`` of its triangles, evenly spaced in mesh order; its children's boxes are the
+    exact bounds of all their triangles. On the Stanford meshes subdivided to 1-1.6M triangles,
+    8192 changes the SAH cost by -0.2..+0.3% and bins ~35% fewer triangles.
 
     Below the first level with ``_FORK_OPEN`` open nodes, the subtree of every open node is built
     on its own (its levels pick their bin counts from that subtree alone), as independent jobs on
@@ -282,6 +350,11 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
         raise ValueError(f"build_accel(kind='bvh'): leaf_size must be in [1, 64], got {leaf_size}")
     if bins < 2:
         raise ValueError(f"build_accel(kind='bvh'): bins must be >= 2, got {bins}")
+    if bin_sample != 0 and bin_sample < 2:
+        raise ValueError(
+            f"build_accel(kind='bvh'): bin_sample must be 0 (bin every triangle) or >= 2, "
+            f"got {bin_sample}"
+        )
     if threads is None:
         threads = min(2, os.cpu_count() or 1)  # the machines this is measured on have 2
     leaf_bits = max(1, int(np.ceil(np.log2(leaf_size))))
@@ -315,7 +388,7 @@ def build_bvh_arrays(vertices, faces, *, leaf_size=4, bins=16, traversal_cost=1.
     work = (w_lo, w_hi, np.arange(n, dtype=np.int64))
     del w_lo, w_hi
     root = (np.array([0]), np.array([n]), root_lo[None], root_hi[None])
-    opts = (order, leaf_size, bins, area_dt)
+    opts = (order, leaf_size, bins, area_dt, bin_sample)
     # the top levels together (their binning in the threads), then the subtree of every open node
     # of the first level with _FORK_OPEN open nodes on its own: independent jobs, largest first
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
@@ -581,15 +654,20 @@ def build_bvh(
     width=2,
     packet=8,
     build_threads=None,
+    bin_sample=8192,
 ) -> BVH:
     """Host build (numpy in) of a :class:`BVH`; see ``build_bvh_arrays`` for the options.
     ``width`` 4 or 8 collapses the binary SAH tree into wide nodes (``collapse_wide``), whose
     child boxes are tested together in one node visit. ``node_steps`` defaults to 2 for binary
     nodes and 1 for wide ones (measured best for each). ``build_threads``: threads of the host
-    build (default: the cores, at most 2; the tree is the same for any count)."""
+    build (default: the cores, at most 2; the tree is the same for any count); ``bin_sample``: see
+    ``build_bvh_arrays``."""
     if node_steps is None:
         node_steps = 2 if width == 2 else 1
-    arrs = build_bvh_arrays(vertices, faces, leaf_size=leaf_size, bins=bins, threads=build_threads)
+    arrs = build_bvh_arrays(
+        vertices, faces, leaf_size=leaf_size, bins=bins, threads=build_threads,
+        bin_sample=bin_sample,
+    )
     stats = dict(arrs["stats"])
     nodes, stack = arrs["nodes"], arrs["stack_size"]
     if width != 2:
