@@ -51,11 +51,11 @@ def valid_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     vt = np.asarray(vertices, np.float64).T  # components first: gathers of contiguous rows
     fin = np.isfinite(vt).all(axis=0)
     f0, f1, f2 = (np.ascontiguousarray(faces[:, i]) for i in range(3))
-    p0 = [vt[c][f0] for c in range(3)]
-    a = [vt[c][f1] - p0[c] for c in range(3)]
-    b = [vt[c][f2] - p0[c] for c in range(3)]
+    p0 = [np.take(vt[c], f0) for c in range(3)]
+    a = [np.take(vt[c], f1) - p0[c] for c in range(3)]
+    b = [np.take(vt[c], f2) - p0[c] for c in range(3)]
     nz = (a[1] * b[2] != a[2] * b[1]) | (a[2] * b[0] != a[0] * b[2]) | (a[0] * b[1] != a[1] * b[0])
-    return fin[f0] & fin[f1] & fin[f2] & nz
+    return np.take(fin, f0) & np.take(fin, f1) & np.take(fin, f2) & nz
 
 
 def _half_area(lo, hi):
@@ -365,7 +365,7 @@ def build_bvh_arrays(
         keep = np.nonzero(np.concatenate(ok))[0]
     else:
         keep = np.nonzero(valid_faces(vertices, faces))[0]
-    kept = faces[keep]
+    kept = np.take(faces, keep, axis=0)  # take: ~3x faster than fancy indexing of rows
     n = len(kept)
     max_code = ((n + leaf_size) << leaf_bits) + _traverse.leaf_bias(fdt)
     if n and max_code >= np.iinfo(np.int32).max and fdt == np.float32:
@@ -478,7 +478,8 @@ def build_bvh_arrays(
     prim = keep[order].astype(idt)
     tris = np.empty((_capacity(n + leaf_size, 256), 10), fdt)
     tris[n:] = 0
-    tris[:n, :9] = vertices.astype(fdt)[kept[order]].reshape(n, 9)
+    corner_ids = np.take(kept, order, axis=0).reshape(-1)
+    tris[:n, :9] = np.take(vertices.astype(fdt), corner_ids, axis=0).reshape(n, 9)
     tris[:n, 9] = prim.view(fdt)
 
     # SAH cost (relative to the root surface area; traversal cost per inner node, 1 per triangle)
