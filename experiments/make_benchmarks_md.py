@@ -393,6 +393,8 @@ def runner_section(data) -> str:
 
 
 def caustic_section(data) -> str:
+    cfg, ref = data["config"], data["reference"]
+    w, h, depth = cfg["width"], cfg["height"], cfg["max_depth"]
     rows = []
     for r in data["equal_time"]:
         row = {"CPU s": r["budget_s"]}
@@ -405,14 +407,21 @@ def caustic_section(data) -> str:
     return "\n".join([
         "## Caustic: SPPM vs path tracing at equal CPU time",
         "",
-        "Commands: `python experiments/caustic_time.py --config configs/experiments/caustic-time.yaml "
-        "--out results/caustic-time --reference-only`, then `XLA_FLAGS=--xla_cpu_multi_thread_eigen="
-        "false JAXRAY_HOST_DEVICES=1 taskset -c 1 python experiments/caustic_time.py --config "
-        "configs/experiments/caustic-time.yaml --out results/caustic-time`",
+        "Commands: `python experiments/caustic_time.py --config "
+        "configs/experiments/caustic-time-spot.yaml --out results/caustic-time-spot --crosscheck`, "
+        "then `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false JAXRAY_HOST_DEVICES=1 taskset -c 1 "
+        "python experiments/caustic_time.py --config configs/experiments/caustic-time-spot.yaml "
+        "--out results/caustic-time-spot`",
         "",
-        "pbrt-v3's caustic-glass (`configs/scenes/caustic-glass.yaml`: its glass mesh, floor and "
-        "camera; the spot light replaced by a small area light, no environment light), one core "
-        "per method, all methods interleaved in one run; reference: a long Mitsuba render.",
+        "pbrt-v3's caustic-glass with the file's spot light (`configs/scenes/caustic-glass-spot.yaml`"
+        ": its glass mesh, floor, camera and spot cone; Mitsuba's linear falloff curve; no "
+        f"environment light), {w}x{h}, max depth {depth}; one core per method (CPU time, compile "
+        "excluded), all methods interleaved in one run. Reference: "
+        f"{ref['renderer']} ({ref['spp']} iterations in two halves; their own noise "
+        f"{ref['noise_psnr']:.1f} dB PSNR), checked against Mitsuba 3's light tracer where the camera "
+        "sees the floor directly (`crosscheck.json`). A unidirectional path tracer cannot sample "
+        "the caustic under the glass from a delta light, so both path tracers stay at the error of "
+        "an image without it.",
         "",
         _table(rows, [(k, k) for k in rows[0]]) if rows else "",
     ])
@@ -473,7 +482,7 @@ SECTIONS = [
     ("zbuffer.json", zbuffer_section),
     ("path_cpu.json", path_cpu_section),
     ("bench_runner.json", runner_section),
-    ("caustic-time/caustic_time.json", caustic_section),
+    ("caustic-time-spot/caustic_time.json", caustic_section),
     ("stress.json", stress_section),
 ]
 
