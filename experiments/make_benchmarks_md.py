@@ -444,13 +444,19 @@ def cone_fit_section(radii, timing) -> str:
                    "heuristic MSE": b["mse"]}
             for name, f in r["fits"].items():
                 row[f"{name} / best"] = f["vs_best_heuristic"]
-            row["per-pixel oracle / best"] = r["oracle_pixel_radius"]["gaussian"] / b["mse"]
+            oracle = r["oracle_pixel_radius"]
+            best_oracle = min(v for k, v in oracle.items() if k != "radii")
+            row["per-pixel oracle / best"] = best_oracle / b["mse"]
             rows.append(row)
         a = radii["args"]
         out += [
             f"{a['size']}² views: fits on {a['train_views']} views x {a['fit_keys']} photon sets, "
             f"evaluated on held-out views x {a['eval_keys']} fresh photon sets; every heuristic "
-            "at its best setting chosen on the evaluation set itself (favouring the heuristics).",
+            "at its best setting chosen on the evaluation set itself (favouring the heuristics). "
+            "`_corrected`: the boundary-corrected estimator (kernel mass on the surface, "
+            f"{a.get('support_directions', 0)} tangent directions), applied to the heuristics "
+            "too; the per-pixel oracle picks every pixel's best radius (the best of the box and "
+            "Gaussian kernels, plain or corrected), a bound on any radius model.",
             "",
             _table(rows, [(k, k) for k in rows[0]]),
             "",
