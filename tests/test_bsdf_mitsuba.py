@@ -73,8 +73,9 @@ def test_diffuse():
 @pytest.mark.parametrize("sample_visible", [True, False])
 @pytest.mark.parametrize("alpha", [0.05, 0.3, 0.8])
 def test_rough_conductor(distribution, sample_visible, alpha):
-    """eval always matches; pdf matches where the sampling strategies agree (ours: GGX samples
-    visible normals, Beckmann samples D cos)."""
+    """eval always matches; pdf matches where the sampling strategies agree (ours: both sample
+    visible normals). Beckmann's pdf uses the exact Smith G1, Mitsuba's Walter's approximation
+    (within 0.32%)."""
     eta, k = (0.2, 0.92, 1.1), (3.9, 2.45, 2.14)
     ref_bsdf = mi.load_dict(
         {
@@ -100,33 +101,37 @@ def test_rough_conductor(distribution, sample_visible, alpha):
     ours = _ours(ours_bsdf, wo, wi)
     scale = np.maximum(np.abs(ref[0]), 1.0)
     np.testing.assert_allclose(ours[0] / scale, ref[0] / scale, rtol=2e-4, atol=2e-6)
-    if sample_visible == (distribution == "ggx"):
+    if sample_visible:
         s = np.maximum(ref[1], 1.0)
-        np.testing.assert_allclose(ours[1] / s, ref[1] / s, rtol=2e-4, atol=2e-6)
+        rtol = 2e-4 if distribution == "ggx" else 3.3e-3
+        np.testing.assert_allclose(ours[1] / s, ref[1] / s, rtol=rtol, atol=2e-6)
 
 
-def test_beckmann_sampling_warp_matches():
-    """Non-visible Beckmann sampling uses the same warp as Mitsuba: same u -> same wi, weight."""
-    alpha = 0.3
+@pytest.mark.parametrize("alpha", [0.05, 0.3, 0.8])
+def test_beckmann_sampling_warp_matches(alpha):
+    """Beckmann visible-normal sampling uses the same warp as Mitsuba's (Jakob 2014's slope
+    inversion, no normal-incidence special case): same u -> same wi; the weight within the
+    0.32% by which Mitsuba's pdf (Walter's G1) differs from ours (exact G1)."""
     ref_bsdf = mi.load_dict(
         {
             "type": "roughconductor",
             "distribution": "beckmann",
             "alpha": alpha,
-            "sample_visible": False,
+            "sample_visible": True,
         }
     )
     ours_bsdf = RoughConductor(Beckmann(alpha))
     rng = np.random.default_rng(6)
     wo = _directions(100, 5, lower=False)
+    wo[0] = (0.0, 0.0, 1.0)  # normal incidence
     u = rng.random((100, 2)).astype(np.float32)
     ctx = mi.BSDFContext()
     s = jax.vmap(ours_bsdf.sample)(jnp.asarray(wo), jnp.asarray(u))
     for i in range(100):
         bs, w = ref_bsdf.sample(ctx, _si(wo[i]), 0.5, mi.Point2f(*map(float, u[i])))
         if float(bs.pdf) > 0 and float(s.pdf[i]) > 0:
-            np.testing.assert_allclose(s.wi[i], np.array(bs.wo), atol=2e-4)
-            np.testing.assert_allclose(s.weight[i], np.array(w), rtol=1e-3, atol=1e-5)
+            np.testing.assert_allclose(s.wi[i], np.array(bs.wo), atol=2e-5)
+            np.testing.assert_allclose(s.weight[i], np.array(w), rtol=3.3e-3, atol=1e-5)
         else:
             assert float(np.max(np.array(w))) == 0 or float(bs.pdf) == 0
             assert float(s.pdf[i]) == 0 or float(np.max(np.asarray(s.weight[i]))) < 1e-6
@@ -183,8 +188,8 @@ def test_smooth_dielectric_sample(int_ior, ext_ior, importance):
 @pytest.mark.parametrize("importance", [False, True])
 def test_rough_dielectric(distribution, alpha, int_ior, ext_ior, importance):
     """eval and pdf (reflection and transmission, from both sides) against ``roughdielectric``
-    with the same sampling strategy (GGX visible normals, Beckmann all normals with Walter's
-    widened sampling roughness)."""
+    with the same sampling strategy (visible normals; Beckmann's pdf within 0.32%: exact Smith
+    G1 against Walter's approximation)."""
     from jaxray.materials import RoughDielectric
 
     ref_bsdf = mi.load_dict(
@@ -194,7 +199,7 @@ def test_rough_dielectric(distribution, alpha, int_ior, ext_ior, importance):
             "alpha": alpha,
             "int_ior": int_ior,
             "ext_ior": ext_ior,
-            "sample_visible": distribution == "ggx",
+            "sample_visible": True,
         }
     )
     dist = {"ggx": GGX, "beckmann": Beckmann}[distribution](alpha)
@@ -212,6 +217,6 @@ def test_rough_dielectric(distribution, alpha, int_ior, ext_ior, importance):
     wo = np.concatenate([wo, wo, wo])
     ref = _mitsuba_eval(ref_bsdf, wo, wi, ctx)
     ours = _ours(ours_bsdf, wo, wi)
-    for a, b in zip(ours, ref):
+    for a, b, rtol in zip(ours, ref, (5e-4, 5e-4 if distribution == "ggx" else 3.3e-3)):
         s = np.maximum(np.abs(b), 1.0)
-        np.testing.assert_allclose(a / s, b / s, rtol=5e-4, atol=5e-6)
+        np.testing.assert_allclose(a / s, b / s, rtol=rtol, atol=5e-6)

@@ -413,3 +413,27 @@ def test_parameter_gradients_are_finite(name):
     g = _param_grad(bsdf, wo, wi, u)
     for leaf in jax.tree.leaves(g):
         assert np.all(np.isfinite(np.asarray(leaf))), (name, g)
+
+
+def test_beckmann_exact_masking():
+    """The exact Smith G1 that Beckmann's visible-normal pdf uses (so the pdf is the sampler's
+    density) against its closed form, and Walter's rational approximation (in ``eval``) within
+    its 0.32%; 1 at normal incidence, 0 at the horizon and on back-facing microfacets."""
+    from scipy.special import erf
+
+    d = Beckmann(0.4)
+    theta = np.linspace(0.0, 89.9, 400)
+    v = np.stack([np.sin(np.radians(theta)), 0 * theta, np.cos(np.radians(theta))], -1)
+    m = jnp.array([0.0, 0.0, 1.0])
+    exact = np.asarray(jax.vmap(d._g1_exact, (0, None))(jnp.asarray(v, jnp.float32), m))
+    approx = np.asarray(jax.vmap(d.G1, (0, None))(jnp.asarray(v, jnp.float32), m))
+    b = 1.0 / (0.4 * np.tan(np.radians(theta[1:])))
+    closed = 2.0 / (1.0 + erf(b) + np.exp(-b * b) / (b * np.sqrt(np.pi)))
+    np.testing.assert_allclose(exact[1:], closed, rtol=2e-5)
+    assert exact[0] == 1.0
+    np.testing.assert_allclose(approx, exact, rtol=3.2e-3)
+    assert np.max(np.abs(approx / exact - 1)) > 1e-3  # they are different functions
+    # 0 at the horizon and for a microfacet facing away from v (back-facing side)
+    assert float(d._g1_exact(jnp.array([1.0, 0.0, 0.0]), m)) == 0.0
+    away = jnp.array([-0.98, 0.0, 0.2]) / jnp.hypot(0.98, 0.2)
+    assert float(d._g1_exact(jnp.array([0.6, 0.0, 0.8]), away)) == 0.0

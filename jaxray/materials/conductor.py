@@ -109,9 +109,9 @@ class SmoothConductor(AbstractBSDF):
 class RoughConductor(AbstractBSDF):
     """Rough conductor (Mitsuba's ``roughconductor``): ``f = ks F(wo.h) D(h) G1(wo) G1(wi) /
     (4 cos_o cos_i)`` with separable Smith masking. The distribution is a sub-module
-    (:class:`~jaxray.materials.microfacet.GGX`, sampled by visible normals like Mitsuba's
-    ``sample_visible=True``, or :class:`~jaxray.materials.microfacet.Beckmann`, sampled by
-    ``D cos`` like ``sample_visible=False``); tables must hold one distribution class.
+    (:class:`~jaxray.materials.microfacet.GGX` or :class:`~jaxray.materials.microfacet.Beckmann`,
+    both sampled by visible normals like Mitsuba's default ``sample_visible=true``); tables must
+    hold one distribution class.
 
     Parameters: ``distribution`` (a distribution Module; ``make("roughconductor", ...)`` takes
     ``distribution="ggx"|"beckmann"`` and ``alpha``), ``eta`` (RGB >= 0), ``k`` (RGB >= 0),

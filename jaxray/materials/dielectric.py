@@ -10,7 +10,6 @@ not scaled. ``BSDFSample.eta`` is ``eta_it`` for refraction (1 for reflection), 
 tracer accumulates for Russian roulette (``max(beta) * eta**2``).
 """
 
-import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
@@ -89,9 +88,8 @@ def _split_uniform(u):
 class RoughDielectric(AbstractBSDF):
     """Rough dielectric interface (Walter et al. 2007; Mitsuba's ``roughdielectric``): microfacet
     reflection and refraction with Fresnel-weighted lobe choice, separable Smith masking, the
-    distribution a sub-module (:class:`GGX` visible-normal sampling, or :class:`Beckmann` with
-    Walter's sampling roughness ``alpha (1.2 - 0.2 sqrt|cos_o|)`` like Mitsuba's
-    ``sample_visible=False``). Two-sided by nature. Transport mode as in
+    distribution a sub-module (:class:`GGX` or :class:`Beckmann`, both sampled by visible
+    normals like Mitsuba's default ``sample_visible=true``). Two-sided by nature. Transport mode as in
     :class:`SmoothDielectric`: in radiance mode (default) the refracted radiance is scaled by
     ``1/eta_it**2``, which makes ``eval`` of transmission free of the ``eta**2`` factor.
 
@@ -121,13 +119,6 @@ class RoughDielectric(AbstractBSDF):
         self.specular_transmittance = as_float(specular_transmittance, (3,))
         self.importance = as_bool(importance)
 
-    def _sampling_distribution(self, cos_o):
-        d = self.distribution
-        if d.sample_visible:
-            return d
-        scale = 1.2 - 0.2 * jnp.sqrt(jnp.abs(cos_o))
-        return eqx.tree_at(lambda x: x.alpha, d, d.alpha * scale)
-
     def _value_pdf(self, wo, wi, m, refl):
         """(eval, pdf) of the pair for microfacet ``m`` (upper hemisphere); refl = same side."""
         cos_o, cos_i = wo[2], wi[2]
@@ -152,7 +143,7 @@ class RoughDielectric(AbstractBSDF):
         value = jnp.where(refl, v_r, v_t)
         sgn = jnp.where(cos_o >= 0, 1.0, -1.0)
         wo_up = wo * sgn  # Mitsuba mulsign(wi, cos): -wo from inside
-        pdf_m = self._sampling_distribution(cos_o).pdf(wo_up, m)
+        pdf_m = d.pdf(wo_up, m)
         dwh = jnp.where(refl, safe_div(1.0, 4.0 * dim), safe_div(eta * eta * dim, denom))
         pdf = pdf_m * jnp.abs(dwh) * jnp.where(refl, f, 1.0 - f)
         # Degenerate configurations (grazing wo with |cos| ~ 1e-30, index-matched refraction
@@ -179,7 +170,7 @@ class RoughDielectric(AbstractBSDF):
         cos_o = wo[2]
         sgn = jnp.where(cos_o >= 0, 1.0, -1.0)
         wo_up = wo * sgn  # Mitsuba mulsign(wi, cos): -wo from inside
-        m = self._sampling_distribution(cos_o).sample(wo_up, u2)
+        m = self.distribution.sample(wo_up, u2)
         f, cos_t, eta_it, eta_ti = fresnel_dielectric(jnp.dot(wo, m), self.eta)
         choose_r = u_choice < f
         wi = jnp.where(choose_r, reflect_about(wo, m), _refract_about(wo, m, cos_t, eta_ti))

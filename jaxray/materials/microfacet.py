@@ -6,19 +6,22 @@ for Beckmann, the Trowbridge–Reitz width for GGX; clamped to >= 1e-4 inside li
 ``eval`` agrees with Mitsuba's ``roughconductor``:
 
 * ``Beckmann``: ``D(m) = exp(-tan^2 / a^2) / (pi a^2 cos^4)``, Smith ``G1`` by Walter et al.'s
-  rational approximation; sampled proportionally to ``D(m) cos theta_m`` (all normals).
+  rational approximation (in ``eval``, as Mitsuba); sampled from the distribution of *visible*
+  normals (Heitz & d'Eon 2014 with Jakob's 2014 slope inversion, Mitsuba's default
+  ``sample_visible=true``), density ``G1(wo) max(0, wo.m) D(m) / wo.z`` with the exact Smith
+  ``G1`` (erf), which that sampler draws exactly.
 * ``GGX``: ``D(m) = 1 / (pi a^2 (x^2/a^2 + y^2/a^2 + z^2)^2)``, exact Smith ``G1``; sampled from
   the distribution of *visible* normals (Heitz 2018), density ``G1(wo) max(0, wo.m) D(m) / wo.z``.
 
-The sampling strategy is a property of the class (no per-instance flag), so a table of materials
-of one distribution class stacks leaf-wise.
+A reflected visible-normal sample has the weight ``F G1(wi) <= 1``; sampling ``D cos`` instead
+gives ``F G1(wo) G1(wi) (wo.m) / (wo.z m.z)``, which spreads widely at grazing ``wo``.
 """
 
 import abc
-from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+from jax.scipy.special import erf, erfinv
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .base import AbstractBSDF, BSDFSample, as_bool, as_float, safe_div, side_scale
@@ -36,7 +39,6 @@ def half_vector(wo, wi):
 
 class AbstractMicrofacetDistribution(eqx.Module):
     alpha: eqx.AbstractVar[Float[Array, ""]]
-    sample_visible: ClassVar[bool]
 
     def _a(self):
         return jnp.maximum(self.alpha, ALPHA_MIN)
@@ -68,11 +70,9 @@ class AbstractMicrofacetDistribution(eqx.Module):
 
 
 class Beckmann(AbstractMicrofacetDistribution):
-    """Beckmann–Spizzichino distribution; ``alpha`` = RMS slope (> 0)."""
+    """Beckmann–Spizzichino distribution with visible-normal sampling; ``alpha`` = RMS slope
+    (> 0)."""
 
-    #: Class constant (not a field): ``sample`` draws all normals, like Mitsuba's
-    #: ``sample_visible=False``.
-    sample_visible: ClassVar[bool] = False
     alpha: Float[Array, ""]
 
     def __init__(self, alpha: ArrayLike = 0.1):
@@ -99,23 +99,87 @@ class Beckmann(AbstractMicrofacetDistribution):
         g = jnp.where(jnp.isinf(t2a2) | (v[2] == 0), 0.0, g)
         return self._g1_guard(v, m, g)
 
+    def _g1_exact(self, v, m):
+        """Exact Smith masking ``2 / (1 + erf(b) + exp(-b^2) / (b sqrt(pi)))``,
+        ``b = 1 / (alpha tan theta_v)``: the density of visible normals, which ``sample`` draws
+        exactly, integrates to 1 with it (Walter's rational ``G1`` is within 0.32%)."""
+        t2a2, _xy = self._tan2_alpha2(v)
+        live = (t2a2 > 0) & jnp.isfinite(t2a2)
+        b = 1.0 / jnp.sqrt(jnp.where(live, t2a2, 1.0))
+        # beyond b = 9 erf(b) = 1 in float32 and exp(-b^2) / b < 1e-36: G1 = 1
+        bb = jnp.minimum(b, 9.0)
+        g = 2.0 / (1.0 + erf(bb) + jnp.exp(-bb * bb) / (bb * _SQRT_PI))
+        g = jnp.where(live, g, jnp.where(t2a2 == 0, 1.0, 0.0))
+        g = jnp.where(v[2] == 0, 0.0, g)
+        return self._g1_guard(v, m, g)
+
     def sample(self, wo, u):
+        # Heitz & d'Eon 2014 (stretch, sample the slopes of alpha = 1, unstretch) with Jakob's
+        # 2014 inversion of the slope CDF (as pbrt-v3's BeckmannSample11); wo on the upper side.
         a = self._a()
-        tan_t = a * _safe_sqrt(-jnp.log1p(-jnp.minimum(u[0], 1.0 - 1e-7)))
-        cos_t = 1.0 / jnp.sqrt(1.0 + tan_t * tan_t)
-        sin_t = tan_t * cos_t
-        phi = 2.0 * jnp.pi * u[1]
-        return jnp.stack([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t])
+        v = jnp.stack([a * wo[0], a * wo[1], jnp.maximum(wo[2], 0.0)])
+        lv2 = jnp.sum(v * v)
+        v = jnp.where(lv2 > 0, v / jnp.sqrt(jnp.where(lv2 > 0, lv2, 1.0)),
+                      jnp.array([0.0, 0.0, 1.0], wo.dtype))  # fmt: skip
+        sin_t = _safe_sqrt(v[0] * v[0] + v[1] * v[1])
+        has_phi = sin_t > 0
+        cos_phi = jnp.where(has_phi, v[0] / jnp.where(has_phi, sin_t, 1.0), 1.0)
+        sin_phi = jnp.where(has_phi, v[1] / jnp.where(has_phi, sin_t, 1.0), 0.0)
+        sx, sy = _beckmann_slopes(v[2], sin_t, u)
+        tx = a * (cos_phi * sx - sin_phi * sy)
+        ty = a * (sin_phi * sx + cos_phi * sy)
+        m = jnp.stack([-tx, -ty, jnp.ones_like(tx)])
+        return m / jnp.sqrt(jnp.sum(m * m))
 
     def pdf(self, wo, m):
-        return self.D(m) * jnp.maximum(m[2], 0.0)
+        return safe_div(self._g1_exact(wo, m) * jnp.maximum(jnp.dot(wo, m), 0.0) * self.D(m), wo[2])
+
+
+_SQRT_PI = 1.7724538509055159
+
+
+def _beckmann_slopes(cos_t, sin_t, u):
+    """Slopes ``(x, y)`` of a visible normal of the alpha = 1 Beckmann surface seen at
+    ``theta``: ``x`` by inverting its CDF ``(1 + e + tan theta exp(-erfinv(e)^2) / sqrt(pi)) /
+    (1 + erf(cot theta) + tan theta exp(-cot^2 theta) / sqrt(pi))`` in ``e = erf(x)`` (Jakob
+    2014: a fitted first guess, then Newton steps safeguarded by bisection on ``[-1,
+    erf(cot theta)]``, a fixed number of them), ``y`` a normal of variance 1/2. At normal
+    incidence (``tan theta = 0``) the CDF is ``(1 + e) / 2`` and both slopes are such normals:
+    no special case (as Mitsuba, so the same ``u`` gives Mitsuba's normal)."""
+    u0 = jnp.clip(u[0], 1e-6, 1.0 - 1e-6)
+    u1 = jnp.clip(u[1], 1e-6, 1.0 - 1e-6)
+    # beyond cot = 9 erf(cot) = 1 in float32 and tan exp(-cot^2) < 1e-36: the clamps change
+    # nothing but keep the squares (and their gradients) finite at normal and grazing incidence
+    ct = jnp.maximum(cos_t, 1e-6)
+    tan_t = sin_t / ct
+    cot_t = jnp.minimum(ct / jnp.maximum(sin_t, 1e-6), 9.0)
+    lo, hi = -jnp.ones_like(ct), erf(cot_t)
+    theta = jnp.arctan2(sin_t, ct)
+    fit = 1.0 + theta * (-0.876 + theta * (0.4265 - 0.0594 * theta))
+    e = hi - (1.0 + hi) * jnp.power(1.0 - u0, fit)
+    norm = 1.0 / (1.0 + hi + tan_t * jnp.exp(-cot_t * cot_t) / _SQRT_PI)
+    for _ in range(_NEWTON_STEPS):
+        e = jnp.where((e >= lo) & (e <= hi), e, 0.5 * (lo + hi))
+        x = erfinv(jnp.clip(e, -1.0 + 1e-7, 1.0 - 1e-7))
+        value = norm * (1.0 + e + tan_t * jnp.exp(-x * x) / _SQRT_PI) - u0
+        deriv = norm * (1.0 - x * tan_t)
+        lo = jnp.where(value > 0, lo, e)
+        hi = jnp.where(value > 0, e, hi)
+        e = jnp.where(jnp.abs(value) < 1e-6, e, e - safe_div(value, deriv))
+    e = jnp.where((e >= lo) & (e <= hi), e, 0.5 * (lo + hi))
+    sx = erfinv(jnp.clip(e, -1.0 + 1e-7, 1.0 - 1e-7))
+    sy = erfinv(2.0 * u1 - 1.0)
+    return sx, sy
+
+
+#: Newton/bisection steps of the Beckmann slope inversion (pbrt-v3 allows 9, converged to 1e-5
+#: in 2-4 from the fitted guess; a static count keeps the program branch-free).
+_NEWTON_STEPS = 6
 
 
 class GGX(AbstractMicrofacetDistribution):
     """Trowbridge–Reitz (GGX) distribution with visible-normal sampling; ``alpha`` > 0."""
 
-    #: Class constant (not a field): ``sample`` draws visible normals.
-    sample_visible: ClassVar[bool] = True
     alpha: Float[Array, ""]
 
     def __init__(self, alpha: ArrayLike = 0.1):
@@ -194,7 +258,8 @@ class TorranceSparrow(AbstractBSDF):
     ``f = ks F(wo.h) D(h) G / (4 cos_o cos_i)`` with the Beckmann distribution and the V-cavity
     masking–shadowing term ``G = min(1, 2 h.z wo.z / (wo.h), 2 h.z wi.z / (wi.h))``; ``F`` is the
     exact conductor Fresnel term of ``eta + i k`` (``k = 0``: a dielectric such as a varnish).
-    Sampled from Beckmann ``D(m) cos theta_m``. Reciprocal; one-sided unless ``two_sided``.
+    Sampled from Beckmann's visible normals (Smith masking; ``eval`` keeps the V-cavity ``G``).
+    Reciprocal; one-sided unless ``two_sided``.
 
     Parameters: ``alpha`` (Beckmann RMS slope > 0), ``eta`` and ``k`` (RGB, ``eta > 0``,
     ``k >= 0``), ``specular`` (RGB scale ``ks`` in [0, 1]), ``two_sided``."""
