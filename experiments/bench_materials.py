@@ -23,6 +23,11 @@ renderer; ``jaxray_mitsuba_z2``: the squared difference of the two mean images i
 variance, about 1 where both estimate the same image. Equal noise PSNRs and no bias mean equal
 expected PSNR: MSE = variance + bias^2 (+ the reference's own variance, the same for both).
 
+About half of either renderer's variance sits in the ~30 pixels on the edge of the luminaire seen
+directly (each camera sample hits it or not), so the noise gap measures mostly how those pixels'
+camera samples fell, whatever the bunny's material; seeds are fixed per (spp, render, material),
+so a rerun repeats the same samples: ``--seed-offset K`` draws independent ones.
+
     python experiments/bench_materials.py --out results/materials.json
 """
 
@@ -67,8 +72,9 @@ PASSES = 16
 
 
 def _seed(spp: int, k: int, material: int) -> int:
-    """Seed of render ``k``: distinct per spp, render and material (the same seed in two
-    materials would give the same camera samples and so the same light-edge error)."""
+    """Seed of render ``k`` (``--seed-offset`` added): distinct per spp, render and material
+    (the same seed in two materials would give the same camera samples and so the same
+    light-edge error)."""
     return 1 + spp + 7919 * k + 104729 * material
 
 
@@ -91,6 +97,8 @@ def main(argv=None) -> int:
                     help="renders per row and renderer: PSNR of the mean MSE over them with the "
                          "standard error of the per-seed gap (one seed's gap spreads ~1.5 dB at "
                          "64 spp), and the noise estimate from all their pass images")
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="renders K.. K+seeds-1 (default 0): another K gives independent samples")
     args = ap.parse_args(argv)
 
     mi = import_mitsuba()
@@ -127,7 +135,7 @@ def main(argv=None) -> int:
             r = jaxray.render(scene, spp=spp, seed=spp, progress=False)  # timed, default passes
             j_pass, m_pass, j_mse, m_mse = [], [], [], []
             for k in range(args.seeds):
-                s_k = _seed(spp, k, im)
+                s_k = _seed(spp, k + args.seed_offset, im)
                 j_pass.append(jaxray_pass_images(scene, spp, PASSES, s_k))
                 m_pass.append(mitsuba_pass_images(mi, mscene, spp, PASSES, s_k))
                 j_mse.append(float(np.mean((j_pass[-1].mean(0) - reference) ** 2)))
@@ -186,6 +194,7 @@ def main(argv=None) -> int:
         "resolution": args.res, "max_depth": args.max_depth,
         "reference": {"renderer": "mitsuba llvm_ad_rgb", "spp": args.ref_spp},
         "passes_per_render": PASSES,
+        "seed_offset": args.seed_offset,
         "rows": rows,
         "machine": {"cpu_count": os.cpu_count(), "load_avg": list(os.getloadavg())},
     })
