@@ -89,8 +89,8 @@ class RoughDielectric(AbstractBSDF):
     """Rough dielectric interface (Walter et al. 2007; Mitsuba's ``roughdielectric``): microfacet
     reflection and refraction with Fresnel-weighted lobe choice, separable Smith masking, the
     distribution a sub-module (:class:`GGX` or :class:`Beckmann`, both sampled by visible
-    normals like Mitsuba's default ``sample_visible=true``). Two-sided by nature. Transport mode as in
-    :class:`SmoothDielectric`: in radiance mode (default) the refracted radiance is scaled by
+    normals like Mitsuba's default ``sample_visible=true``). Two-sided by nature. Transport mode
+    as in :class:`SmoothDielectric`: in radiance mode (default) the refracted radiance is scaled by
     ``1/eta_it**2``, which makes ``eval`` of transmission free of the ``eta**2`` factor.
 
     ``sample`` needs 3 uniforms for full precision (``u[2]`` chooses the lobe); given only 2,
