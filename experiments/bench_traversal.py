@@ -107,6 +107,16 @@ def main(argv=None):
     )
     ap.add_argument("--skip-subdivided", action="store_true")
     ap.add_argument(
+        "--build-reps", type=int, default=3, help="builds per mesh and renderer (best time kept)"
+    )
+    ap.add_argument(
+        "--bin-sample",
+        type=int,
+        default=None,
+        help="jaxray BVH bin_sample (nodes above it bin a sample; 0: every triangle; "
+        "default: the library's)",
+    )
+    ap.add_argument(
         "--cpu-time",
         action="store_true",
         help="ratios of CPU time (process_time), Mitsuba on one thread (see the module docstring)",
@@ -133,24 +143,38 @@ def main(argv=None):
         "settings": {
             "lanes": args.lanes,
             "leaf_size": args.leaf_size,
+            "bin_sample": args.bin_sample,
+            "build_reps": args.build_reps,
             "clock": "process_time (CPU)" if args.cpu_time else "perf_counter (wall)",
         },
     }
 
     # ---------------------------------------------------------------- build
-    build_accel(V, F, lanes=args.lanes, leaf_size=args.leaf_size)  # warm numpy paths
-    t0 = time.perf_counter()
-    bvh = build_accel(V, F, lanes=args.lanes, leaf_size=args.leaf_size)
-    jx_build = time.perf_counter() - t0
-    _, mi_build = peer.build_scene(V, F)
-    scene, mi_build2 = peer.build_scene(V, F)
-    mi_build = min(mi_build, mi_build2)
+    build_opts = {"lanes": args.lanes, "leaf_size": args.leaf_size}
+    if args.bin_sample is not None:
+        build_opts["bin_sample"] = args.bin_sample
+
+    def best_builds(Vb, Fb):
+        """Best of ``--build-reps`` wall times of both builds, alternating (a loaded machine
+        slows both alike)."""
+        jx_best = mi_best = np.inf
+        for _ in range(max(1, args.build_reps)):
+            t0 = time.perf_counter()
+            bvh_b = build_accel(Vb, Fb, **build_opts)
+            jx_best = min(jx_best, time.perf_counter() - t0)
+            scene_b, t_mi = peer.build_scene(Vb, Fb)
+            mi_best = min(mi_best, t_mi)
+        return bvh_b, scene_b, jx_best, mi_best
+
+    build_accel(V, F, **build_opts)  # warm numpy paths
+    bvh, scene, jx_build, mi_build = best_builds(V, F)
     st = dict(bvh.stats)
     res["build"] = {
         "jaxray_s": jx_build,
         "mitsuba_s": mi_build,
         "ratio_jaxray_over_mitsuba": jx_build / mi_build,
         "bytes_per_triangle": st["bytes_per_triangle"],
+        "sah_cost": st["sah_cost"],
         "jaxray_stats": st,
         "mitsuba_threads": peer.thread_count(),
     }
@@ -222,11 +246,8 @@ def main(argv=None):
         for _ in range(2):
             Vs, Fs = trimesh.remesh.subdivide(Vs, Fs)
         Vs = np.asarray(Vs, np.float32)
-        t0 = time.perf_counter()
-        big = build_accel(Vs, Fs, lanes=args.lanes, leaf_size=args.leaf_size)
-        jb = time.perf_counter() - t0
         del scene
-        _, mb = peer.build_scene(Vs, Fs)
+        big, _, jb, mb = best_builds(Vs, Fs)
         bs = dict(big.stats)
         res["build_subdivided"] = {
             "note": "bunny_bun_zipper subdivided twice with trimesh.remesh.subdivide (1-to-4 midpoint)",
