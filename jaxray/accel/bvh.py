@@ -201,8 +201,9 @@ def _split_levels(
     ``levels[j] = (start, count, lo, hi)`` of the nodes ``j + 1`` levels below the input,
     ``firsts[j]`` per node of level ``j`` (0 = the input) the index of its first child in the next
     level or -1 (the second child follows it), and the working set of the last level's open nodes
-    (when ``stop_open`` stopped the descent at a level with that many open nodes). ``pool``: a
-    thread pool for the binning (see ``_binned_sah``).
+    (when ``stop_open`` stopped the descent at a level with that many open nodes). ``sample``:
+    ``bin_sample`` of ``build_bvh_arrays``. ``pool``: a thread pool for the binning (see
+    ``_binned_sah``).
     """
     levels, firsts = [], []
     while True:
