@@ -51,8 +51,9 @@ ACCEL_KINDS = tuple(sorted(_BUILDERS)) + ("auto",)
 def build_accel(vertices, faces, kind: str = "bvh", **options) -> AbstractAccel:
     """Build an acceleration structure on the host. ``kind="auto"`` (the scenes' default): ``brute``
     up to ``AUTO_BRUTE_MAX_TRIANGLES`` triangles, else ``bvh``. ``kind="bvh"`` options:
-    ``leaf_size`` (4), ``bins`` (16), ``lanes`` (persistent-lane pool size, 2048), ``steps``
-    (steps per loop iteration, 1).
+    ``leaf_size`` (4), ``bins`` (16), ``bin_sample`` (8192: nodes with more triangles bin that
+    many evenly spaced ones to choose their split, boxes stay exact; 0: bin every triangle),
+    ``lanes`` (persistent-lane pool size, 2048), ``steps`` (steps per loop iteration, 1).
     ``kind="hbvh"``: the BVH's options plus ``sphere`` ("tight"/"box"), ``cost_model``
     ("volumes"/"lanes"), ``box_cost``, ``sphere_cost``, ``tri_cost`` (see ``accel/hbvh.py``).
     ``kind="kdtree"``: SAH kd-tree, ``intersect_cost`` (5), ``traversal_cost`` (1),
