@@ -6,7 +6,8 @@ fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
 1. **leaf phase**: lanes sitting at a leaf are compacted (prefix sum + scatter) into ``K`` slots
    (``leaf_lanes``, default lanes/8; measured: only ~5-15% of lanes are at a leaf in a step) and test
    their ``leaf_size`` triangles (unrolled, watertight); then they pop their stack. Lanes beyond
-   ``K`` keep their leaf for the next step.
+   ``K`` keep their leaf; when they would fill half the slots, a second leaf phase tests them in
+   the same step.
 2. **refill**: finished lanes write their result (one row scatter by ray id) and up to ``2K`` of
    them take the next rays from the queue (prefix sum). The queue holds only the active rays
    (stable O(R) compaction), so inactive rays cost no traversal work.
@@ -305,7 +306,22 @@ def traverse(
     def body(st, K, KR):
         ctx = NodeCtx(nodes, n_inner, jnp.arange(st.lanes.rid.shape[0]), S, W, idt, far_scale(dt))
         for _ in range(bvh.steps):
-            st = st._replace(lanes=leaf_phase(st.lanes, K))
+            # a second leaf phase when the lanes still waiting at a leaf would fill at least half
+            # its slots: scenes differ in leaf visits per node visit (a path's rays in the bunny's
+            # Cornell box wait at leaves far more often than rays in the bunny's bounding
+            # sphere), and a leaf phase costs ~ its slots whether filled or not. Measured (one
+            # thread, CPU time, same run): box path rays +27% closest-hit, +28% shadow rays/s;
+            # bench_traversal's bunny rays unchanged (K = lanes/4 instead: box +32%, bunny -11%).
+            # A while loop, so the leaf test is compiled once.
+            def again(c, K=K):
+                i, ln = c
+                waiting = jnp.sum(ln.cur < 0, dtype=jnp.int32)
+                return (i == 0) | ((i == 1) & (waiting >= (K + 1) // 2))
+
+            lanes = lax.while_loop(
+                again, lambda c, K=K: (c[0] + 1, leaf_phase(c[1], K)), (jnp.int32(0), st.lanes)
+            )[1]
+            st = st._replace(lanes=lanes)
             st = refill(st, KR)
             for _ in range(bvh.node_steps):
                 st = st._replace(lanes=node_phase(st.lanes, ctx))
