@@ -310,8 +310,9 @@ def traverse(
             # its slots: scenes differ in leaf visits per node visit (a path's rays in the bunny's
             # Cornell box wait at leaves far more often than rays in the bunny's bounding
             # sphere), and a leaf phase costs ~ its slots whether filled or not. Measured (one
-            # thread, CPU time, same run): box path rays +27% closest-hit, +28% shadow rays/s;
-            # bench_traversal's bunny rays unchanged (K = lanes/4 instead: box +32%, bunny -11%).
+            # thread, CPU time, quiet machine): the box path's rays +38% closest-hit, +34% shadow
+            # rays/s; bench_traversal's bunny rays within +-5% (K = lanes/4 instead: box +32%,
+            # bunny -11%).
             # A while loop, so the leaf test is compiled once.
             def again(c, K=K):
                 i, ln = c
