@@ -509,15 +509,15 @@ def report_md(res: dict) -> str:
             "(spacing 0.008-0.06): the closed box leaks and the furnace gains energy there."
         ),
         (
-            "- Scale 1e-4 (furnace): below |x| = 1/32 the spawn offset is the absolute floor "
-            "1/65536, 15 % of the radius-1e-4 cavity; rebasing does not change it (strict xfail)."
+            "- Scale 1e-4 (furnace): spawn offsets move at least 16 float spacings of the hit "
+            "triangle's extent (`offset_origin`'s `extent`), so they scale with the geometry; the "
+            "absolute floor 1/65536 near zero (15 % of the radius-1e-4 cavity) is left only where "
+            "no triangle is at hand (radiosity patches, the photon final gather)."
         ),
         (
-            "- far_lamp: shadow rays to a point light end at `1 - SHADOW_EPSILON` (8.9e-4) of "
-            "their length, so a light ~1e3 or more away stops short of a housing 1 unit around "
-            "the light: light escapes with every origin (strict xfail; in "
-            "`jaxray/integrators/path.py`, measured: `SHADOW_EPSILON = 16 * 2^-24` closes it at "
-            "1e4 and 1e5)."
+            "- far_lamp: shadow rays to a point light end at the light itself (not "
+            "`1 - SHADOW_EPSILON` of their length), so a closed housing 1 unit around the light "
+            "blocks it at every distance up to 1e6, with every origin."
         ),
         (
             "- Woop's watertight test forms products ~|x|^2 (edges) and ~|x|^3 (T): coordinates "

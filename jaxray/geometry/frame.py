@@ -19,7 +19,10 @@ from jaxtyping import Array, Float
 #: a single leaking pixel at 1e5 (``experiments/stress.py``). Those are raw world coordinates:
 #: ``scene_arrays`` rebases positions on the centre of the scene's bounds by default, so moving
 #: a scene no longer grows its coordinates (``tests/stress/test_rebase.py``); what remains is
-#: the magnitude of a scene's own extent and the floor near zero (scale 1e-4, see that file).
+#: the magnitude of a scene's own extent. Where the caller passes the hit triangle's ``extent``
+#: (every spawn on a triangle but the radiosity patches' and the photon final gather's), the
+#: floor is replaced by ``OFFSET_ULPS`` spacings of that extent, so the offset scales with the
+#: geometry: the furnace scaled by 1e-4 is exact (``tests/stress/test_rebase.py``).
 OFFSET_ULPS = 16.0
 OFFSET_ORIGIN = 1.0 / 32.0
 OFFSET_FLOOR = 1.0 / 65536.0
@@ -60,12 +63,14 @@ def offset_origin(
     the float's integer representation (monotone for floats of one sign), so the result is the
     ``k``-th representable float away from ``p_i`` in the direction ``n_i`` points to.
 
-    ``extent`` (optional): the largest coordinate of the hit triangle's vertices relative to
-    ``p``. The error of a point interpolated on a triangle, and of the next triangle test's
+    ``extent`` (optional; :func:`vertex_extent`): the largest coordinate of the hit triangle's
+    vertices relative to ``p``. Without it, components below ``OFFSET_ORIGIN`` move by the
+    absolute ``OFFSET_FLOOR`` (right for scenes of unit scale, too far for tiny ones). The error of a point interpolated on a triangle, and of the next triangle test's
     distance to it, scales with the vertices' magnitudes, not with ``|p|`` (pbrt-v4 bounds it by
     ``|b0 p0| + |b1 p1| + |b2 p2|``): on a triangle much larger than ``|p|`` (a big quad near the
     rebased origin) a spawned ray could re-hit its own face at t ~ 1e-6. With ``extent`` the point
-    moves at least ``OFFSET_ULPS`` float spacings of ``extent`` along the normal."""
+    moves at least ``OFFSET_ULPS`` float spacings of ``extent`` along the normal, and no absolute
+    floor applies."""
     dt = p.dtype
     it = jnp.int64 if dt == jnp.float64 else jnp.int32
     # float64 points carry 2^-29 of float32's relative error: same offset in ulps, finer floor
@@ -75,12 +80,17 @@ def offset_origin(
     k = (OFFSET_ULPS * nn).astype(it)  # truncation toward 0, as in the reference code
     bits = lax.bitcast_convert_type(p, it)
     moved = lax.bitcast_convert_type(bits + jnp.where(p < 0, -k, k), dt)
-    q = jnp.where(jnp.abs(p) < OFFSET_ORIGIN, p + floor * nn, moved)
     if extent is None:
-        return q
+        return jnp.where(jnp.abs(p) < OFFSET_ORIGIN, p + floor * nn, moved)
     need = OFFSET_ULPS * float(np.finfo(dt).eps) * extent  # along the normal
-    have = _dot(q - p, nn)
-    return q + jnp.maximum(need - have, 0.0) * nn
+    have = _dot(moved - p, nn)
+    return moved + jnp.maximum(need - have, 0.0) * nn
+
+
+def vertex_extent(v: Float[Array, "*b 3 3"], p: Float[Array, "*b 3"]) -> Float[Array, "*b"]:
+    """``extent`` for :func:`offset_origin`: the largest coordinate of a point's triangle
+    vertices ``v`` relative to the point ``p``."""
+    return jnp.max(jnp.abs(v - p[..., None, :]), axis=(-2, -1))
 
 
 def _dot(a, b):

@@ -37,6 +37,7 @@ from ..geometry.frame import (
     offset_origin,
     to_local,
     to_world,
+    vertex_extent,
 )
 from ..geometry.sampling import square_to_triangle
 from ..sampler import uniforms
@@ -156,7 +157,7 @@ def _sample_light(scene: SceneArrays, p, u):
         # meets a zero cotangent in the backward pass
         pdf = jnp.where(ok, pick * dist2 / jnp.maximum(cos_l * scene.tri_area[tri], 1e-30), 0.0)
         le = scene.tri_emission[tri]
-        target = offset_origin(y, scene.tri_n[tri], -wi)
+        target = offset_origin(y, scene.tri_n[tri], -wi, vertex_extent(v, y))
         outs.append((wi, jnp.where(ok, le / jnp.maximum(pdf, 1e-30), 0.0)[None], pdf, ok, target))
     if scene.num_point_lights > 0:
         j = jnp.clip(idx - n_area, 0, scene.num_point_lights - 1)
@@ -254,7 +255,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         s = sample_index[jnp.minimum(st.pos, n - 1)]
         u = uniforms(key, s, depth, _DIMS_PER_BOUNCE).astype(dtype)  # float32 numbers in any dtype
         mat = scene.tri_material[prim]
-        extent = jnp.max(jnp.abs(v - p[:, None, :]), axis=(1, 2))
+        extent = vertex_extent(v, p)
         contrib, so, sd, ok_l, bs, wi, no = jax.vmap(partial(_shade, scene))(
             p, ng, wo, mat, u, extent
         )

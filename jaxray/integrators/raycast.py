@@ -45,7 +45,7 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 from ..accel import Hits, intersect, occluded
 from ..camera.generate import generate_ray
 from ..emitters.point import falloff
-from ..geometry.frame import SHADOW_EPSILON, normalize, offset_origin
+from ..geometry.frame import SHADOW_EPSILON, normalize, offset_origin, vertex_extent
 from ..scene.arrays import SceneArrays
 from .path import _bsdf, _dispatch
 
@@ -173,8 +173,13 @@ def point_sources(scene: SceneArrays):
     dtype = scene.point_axis.dtype
     area_cone = jnp.tile(jnp.asarray([0.0, 0.0, 1.0, jnp.pi, jnp.pi, 0.0], dtype), (len(tri), 1))
     cone = jnp.concatenate(
-        [scene.point_axis, scene.point_beam[:, None], scene.point_cutoff[:, None],
-         scene.point_falloff[:, None].astype(dtype)], axis=1
+        [
+            scene.point_axis,
+            scene.point_beam[:, None],
+            scene.point_cutoff[:, None],
+            scene.point_falloff[:, None].astype(dtype),
+        ],
+        axis=1,
     )
     return out + (jnp.concatenate([area_cone, cone]),)
 
@@ -190,8 +195,12 @@ def _local(alb, ks, exponent, p, n, wo, light_p, light_i, light_n, light_cone):
     is_area = jnp.any(light_n != 0)
     cos_l = jnp.where(is_area, jnp.maximum(-jnp.dot(light_n, l), 0.0), 1.0)
     if light_cone is not None:
-        f = falloff(-jnp.dot(light_cone[:3], l), light_cone[3], light_cone[4],
-                    light_cone[5].astype(jnp.int32))
+        f = falloff(
+            -jnp.dot(light_cone[:3], l),
+            light_cone[3],
+            light_cone[4],
+            light_cone[5].astype(jnp.int32),
+        )
         light_i = light_i * f
     irr = light_i * cos_l / jnp.where(ok, r2, 1.0)
     cos_i = jnp.dot(n, l)
@@ -236,8 +245,8 @@ def _direct(integ, scene: SceneArrays, o, d, s: Surface):
     ex = jnp.asarray(integ.exponent, o.dtype)
     emitted = jnp.where((s.hit & (cos_o > 0))[:, None], scene.tri_emission[s.prim], 0.0)
     light_p, light_i, light_n, light_cone = point_sources(scene)
+    verts = scene.tri_p[s.prim]  # (N, 3, 3)
     if integ.mode == "gouraud":
-        verts = scene.tri_p[s.prim]  # (N, 3, 3)
         vn = scene.tri_vn[s.prim] * flip[:, :, None]
 
     def one_light(total, light):
@@ -258,7 +267,7 @@ def _direct(integ, scene: SceneArrays, o, d, s: Surface):
         # No light through the surface: the light must be on the viewer's side of the face.
         lit = s.hit & (jnp.sum(ng * wl, axis=-1) > 0) & jnp.any(value > 0, axis=-1)
         if integ.shadows:
-            so = jax.vmap(offset_origin)(s.p, ng, wl)
+            so = jax.vmap(offset_origin)(s.p, ng, wl, vertex_extent(verts, s.p))
             lit = lit & ~occluded(
                 scene.accel,
                 so,

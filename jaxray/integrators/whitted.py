@@ -33,6 +33,7 @@ from ..geometry.frame import (
     offset_origin,
     to_local,
     to_world,
+    vertex_extent,
 )
 from ..materials.registry import DELTA_TYPES, REGISTRY
 from ..scene.arrays import SceneArrays
@@ -127,7 +128,7 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
         slot = jnp.repeat(jnp.arange(width) + width, n)  # heap numbering: unique per level
         u = _uniforms(key, sample_rep, slot, _DIMS)
 
-        extent = jnp.max(jnp.abs(v - p[:, None, :]), axis=(1, 2))
+        extent = vertex_extent(v, p)
 
         def shade(p, ng, wo, mat, u, extent):
             s, t = coordinate_system(ng)

@@ -27,7 +27,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from ..accel import intersect
 from ..emitters import point as point_light
-from ..geometry.frame import coordinate_system, offset_origin, to_local, to_world
+from ..geometry.frame import coordinate_system, offset_origin, to_local, to_world, vertex_extent
 from ..geometry.sampling import square_to_cosine_hemisphere, square_to_triangle
 from ..integrators.path import _bsdf, _dispatch
 from ..scene.arrays import SceneArrays
@@ -141,7 +141,7 @@ def _emit_one(scene: SceneArrays, u, num_photons, guide=0.0, target=None):
         else:
             # Le cos / (pdf_A pdf_w) = Le cos / ((1/A) (cos/pi)) = pi A Le.
             power = jnp.pi * scene.tri_area[tri] * le
-        outs.append((offset_origin(y, n, d), d, power))
+        outs.append((offset_origin(y, n, d, vertex_extent(v, y)), d, power))
     if scene.num_point_lights > 0:
         j = jnp.clip(idx - n_area, 0, scene.num_point_lights - 1)
         d, weight, _ = point_light.sample_emission(scene, j, u[3:5])
@@ -259,7 +259,7 @@ def trace_photons(
         specular = specular & bs.delta
         if caustic_only:
             active = active & specular
-        o = jax.vmap(offset_origin)(p, ng, wi)
+        o = jax.vmap(offset_origin)(p, ng, wi, vertex_extent(v, p))
         return (o, wi, new_beta, active, specular), record
 
     state = (o, d, beta, jnp.any(beta > 0, axis=-1), jnp.ones((n,), bool))

@@ -25,6 +25,7 @@ from ..geometry.frame import (
     offset_origin,
     to_local,
     to_world,
+    vertex_extent,
 )
 from ..integrators.path import _bsdf, _dispatch, _sample_light
 from ..scene.arrays import SceneArrays
@@ -90,7 +91,9 @@ def walk(
         mat = scene.tri_material[prim]
         u = _uniforms(key, index, k + 1, _DIMS)
 
-        def shade(p, ng, wo, mat, u):
+        extent = vertex_extent(v, p)
+
+        def shade(p, ng, wo, mat, u, extent):
             s, t = coordinate_system(ng)
             kind, tables = _bsdf(scene, mat)
             wo_l = to_local(wo, s, t, ng)
@@ -102,10 +105,10 @@ def walk(
             dl = normalize(wl)
             f = _dispatch(kind, tables, "eval", wo_l, to_local(dl, s, t, ng))
             contrib = f * li
-            so = offset_origin(p, ng, dl)
+            so = offset_origin(p, ng, dl, extent)
             return bs, wi, contrib, so, y - so, ok_l & jnp.any(contrib > 0)
 
-        bs, wi, contrib, so, sd, ok_l = jax.vmap(shade)(p, ng, wo, mat, u)
+        bs, wi, contrib, so, sd, ok_l = jax.vmap(shade)(p, ng, wo, mat, u, extent)
         is_vp = hit & ~bs.delta
         if direct:
             nee = is_vp & ok_l & (k + 1 < max_depth)
@@ -126,7 +129,7 @@ def walk(
         active = hit & bs.delta & (bs.pdf > 0) & (k + 1 < max_depth)
         beta = beta * bs.weight
         active = active & jnp.any(beta > 0, axis=-1)
-        o = jax.vmap(offset_origin)(p, ng, wi)
+        o = jax.vmap(offset_origin)(p, ng, wi, extent)
         tmax = jnp.full((n,), jnp.inf, dtype)
         return o, wi, tmax, beta, active, radiance, vp
 

@@ -27,10 +27,8 @@ from . import (
 )
 
 TRANSLATIONS = (1e2, 1e4, 1e5, 1e6)
-#: Scales at which the rebased case holds (furnace at 1e-4: see test_furnace_at_scale_1e-4).
-SCALE_HOLDS = {n: SCALES for n in SCENE_CASES} | {"furnace": (1e-2, 1e2, 1e4)}
 PARAMS = [(c, "translate", t) for c in SCENE_CASES for t in TRANSLATIONS] + [
-    (c, "scale", s) for c, ss in SCALE_HOLDS.items() for s in ss if s != 1.0
+    (c, "scale", s) for c in SCENE_CASES for s in SCALES if s != 1.0
 ]
 
 
@@ -68,7 +66,9 @@ def test_translated_arrays_are_bit_identical(build, t):
 def test_rebased_case_holds(references, name, what, value):
     """Every scene case, translated up to 1e6 or scaled, rebased: the case's invariant holds (0
     leaking pixels, furnace within 1 %, no acne); translated renders equal the untranslated one
-    (measured bit-identical), scaled ones match it to float32 rounding."""
+    (measured bit-identical), scaled ones match it to float32 rounding. (The furnace scaled by
+    1e-4 holds since spawn offsets scale with the hit triangle, ``offset_origin``'s ``extent``:
+    the absolute floor 1/65536 was 15 % of its radius and gained +2.1 %.)"""
     ref = _reference(references, name)
     assert ref["ok"], {k: v for k, v in ref.items() if k != "_image"}
     m = run_scene_case(SCENE_CASES[name], reference=ref["_image"], **{what: value})
@@ -76,20 +76,6 @@ def test_rebased_case_holds(references, name, what, value):
     assert m["ok"], {k: v for k, v in m.items() if k != "_image"}
     bound = 1e-12 if what == "translate" else 1e-4
     assert m["rel_mse_vs_untransformed"] <= bound, m["rel_mse_vs_untransformed"]
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "LIMIT jaxray/geometry/frame.py: below |x| = 1/32 the W&B spawn offset is the absolute "
-        "floor 1/65536, 15 % of the radius of the furnace scaled by 1e-4 (measured +2.1 % rebased, "
-        "+13 % raw); rebasing moves the sphere's centre to 0, so it does not help"
-    ),
-)
-def test_furnace_at_scale_1e_4(references):
-    ref = _reference(references, "furnace")["_image"]
-    m = run_scene_case(SCENE_CASES["furnace"], reference=ref, scale=1e-4)
-    assert m["ok"], {k: v for k, v in m.items() if k != "_image"}
 
 
 def test_rebased_positions_and_origins():
