@@ -322,7 +322,7 @@ def plots(out: Path, result: dict):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    conv = {k: v for k, v in result["convergence"].items() if "rows" in v}
+    conv = {k: v for k, v in result.get("convergence", {}).items() if "rows" in v}
     if conv:
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
         for name, v in conv.items():
