@@ -432,7 +432,7 @@ def cone_fit_section(radii, timing) -> str:
         "## Cone estimator: fitted radius vs the best heuristic on held-out views",
         "",
         "Command: `python experiments/cone_fit.py --parts radii ...` (arguments in the JSON) and "
-        "`python experiments/cone_fit.py --parts timing` (results/cone_fit_radii.json, "
+        "`python experiments/cone_fit.py --parts timing --timing-k 256` (results/cone_fit_radii.json, "
         "results/cone_fit_timing.json)",
         "",
     ]
