@@ -471,8 +471,10 @@ def cone_fit_section(radii, timing) -> str:
             f"{(g['temp_bytes'] + g['argument_bytes']) / 2**30:.2f} GiB (temporaries + "
             f"arguments), process peak {t['peak_rss_bytes'] / 2**30:.2f} GiB; "
             f"{100 * t['fit']['truncated_fraction']:.0f}% of samples hit the k = {t['k']} "
-            "neighbour-list bound at the fitted radius; load average "
-            f"{t['load_average'][0]:.0f} (a loaded machine: wall times are upper bounds)."
+            "neighbour-list bound at the fitted radius. Before the fit (outside autodiff): photon "
+            f"tracing {t['trace_s']:.1f} s, neighbour lists {t['gather_s']:.1f} s. Load average "
+            f"{t['load_average'][0]:.1f}"
+            + (" (a loaded machine: wall times are upper bounds)." if t["load_average"][0] > 4 else ".")
         )
     return "\n".join(out)
 
