@@ -465,3 +465,29 @@ def test_mutated_scenes_raise_only_scene_error(tmp_path):
             assert str(e).startswith(str(tmp_path)), str(e)
             outcomes["error"] += 1
     assert outcomes["error"] > 200 and outcomes["loaded"] > 10
+
+
+@pytest.mark.parametrize("typ", ["roughconductor", "roughdielectric"])
+def test_sample_visible_is_accepted(tmp_path, typ):
+    """Mitsuba's sample_visible only changes how the lobe is sampled (jaxray always samples
+    visible normals), so either value imports as the same material as leaving it out."""
+    mats = {}
+    for flag in (None, "true", "false"):
+        prop = "" if flag is None else f'<boolean name="sample_visible" value="{flag}"/>'
+        p = write(
+            tmp_path,
+            f"{typ}-{flag}.xml",
+            f"""
+            <scene version="3.0.0">
+                {SENSOR}
+                <shape type="rectangle">
+                    <bsdf type="{typ}"><string name="distribution" value="ggx"/>
+                        <float name="alpha" value="0.2"/>{prop}</bsdf>
+                </shape>
+                <emitter type="point"><point name="position" value="0, 3, 0"/></emitter>
+            </scene>""",
+        )
+        s = load_mitsuba_xml(p)
+        mats[flag] = s.materials[s.shapes[0].material]
+    assert mats["true"] == mats[None] == mats["false"]
+    assert dict(mats[None].params)["alpha"] == 0.2

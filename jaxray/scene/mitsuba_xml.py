@@ -475,12 +475,16 @@ class _Importer:
                 raise node.error(f"distribution {dist!r}; expected 'beckmann' or 'ggx'")
             params["distribution"] = dist
             params["alpha"] = p.take("alpha", ("float",), 0.1)
+            # jaxray always samples visible normals; Mitsuba's sample_visible=false samples the
+            # full distribution instead: the same BSDF, so the same expected image, other noise
+            p.take("sample_visible", ("boolean",), True)
         if typ.endswith("conductor"):
             material = p.take("material", ("string",), None)
             eta = p.take("eta", ("rgb", "float"), None)
             k = p.take("k", ("rgb", "float"), None)
             spec = _color(p, "specular_reflectance", 1.0, node, lo=0.0, hi=1.0)
-            supported = ("material", "eta", "k", "specular_reflectance", "distribution", "alpha")
+            supported = ("material", "eta", "k", "specular_reflectance", "distribution", "alpha",
+                         "sample_visible")
             p.finish(supported)
             if eta is not None or k is not None:
                 if material is not None:
@@ -506,7 +510,7 @@ class _Importer:
             params["specular_transmittance"] = _color(p, "specular_transmittance", 1.0, node,
                                                       hi=1.0)
             supported = ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance",
-                         "distribution", "alpha")
+                         "distribution", "alpha", "sample_visible")
             p.finish(supported)
         try:
             return Material(typ, two_sided=two_sided, params=tuple(sorted(params.items())))._checked()
