@@ -38,11 +38,9 @@ import time
 import numpy as np
 from jax import lax
 
-from .bvh import _int_for
 from .kdtree import (
     TreeAccel,
     TreeBuilder,
-    _finish_stats,
     _half_area,
     make_accel,
     plane_children,
@@ -264,39 +262,21 @@ def build_bsp_arrays(
         parent, slot = np.repeat(ids, 2), np.tile([0, 1], n_sp)
         bad = np.repeat(bad[sp], 2)
         depth += 1
-    recs, children, root, tris, leaf_bits, n_rows, lc = tb.finish(tri, keep, leaf_size, fdt, what)
-    idt = _int_for(fdt)
-    nodes = np.zeros((n_rows, 8), fdt)
-    nodes[:, 4:6] = np.full((n_rows, 2), n_rows, idt).view(fdt)
-    if tb.n_inner:
-        nodes[: tb.n_inner, :4] = recs
-        nodes[: tb.n_inner, 4:6] = children.astype(idt).view(fdt)
-    axis_aligned = (np.abs(recs[:, :3]) == 1).any(1).sum() if tb.n_inner else 0
+    # axis-aligned planes among the inner nodes' records (normal, offset)
+    recs = np.concatenate(tb.records) if tb.records else np.zeros((0, 4), fdt)
+    costs = {"intersect": intersect_cost, "traversal": traversal_cost, "empty_bonus": empty_bonus}
     stats = {
-        "kind": what,
-        "n_dropped_degenerate": int(n_faces - n),
-        "n_nodes": int(tb.n_inner + len(lc)),
-        "n_inner": int(tb.n_inner),
-        "max_depth": int(depth),
         "max_depth_limit": int(max_depth),
         "directions": int(directions),
-        "n_axis_aligned_splits": int(axis_aligned),
-        "costs": {
-            "intersect": intersect_cost,
-            "traversal": traversal_cost,
-            "empty_bonus": empty_bonus,
-        },
+        "n_axis_aligned_splits": int((np.abs(recs[:, :3]) == 1).any(1).sum()),
+        "costs": costs,
     }
-    stats = _finish_stats(stats, nodes, tris, n, lc, t_start)
-    return {
-        "nodes": nodes,
-        "tris": tris,
-        "bounds": np.stack([root_lo, root_hi]).astype(fdt),
-        "root": np.array([root], idt),
-        "leaf_bits": leaf_bits,
-        "stack_size": max(16, -(-(depth + 2) // 8) * 8),
-        "stats": stats,
-    }
+    return tb.pack(
+        tri, keep, leaf_size, fdt, what, rec_width=4, row_width=8, n_faces=n_faces, depth=depth,
+        stats=stats,
+        bounds=np.stack([root_lo, root_hi]), stack_size=max(16, -(-(depth + 2) // 8) * 8),
+        t_start=t_start,
+    )
 
 
 def bsp_children(rec, ln, tlim, idt, empty):

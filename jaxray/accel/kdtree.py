@@ -160,6 +160,40 @@ class TreeBuilder:
         recs = np.concatenate(self.records) if self.records else None
         return recs, children, root, tris, leaf_bits, n_rows, lc
 
+    def pack(self, tri, keep, leaf_size, fdt, what, *, rec_width, n_faces, depth, stats,
+             bounds, stack_size, t_start, row_width=0):
+        """The builder's dict of arrays (see :func:`make_accel`): node rows of ``rec_width``
+        record values then ``C`` child refs (bit-cast ints; empty slots the sentinel
+        ``n_rows``), zero-padded to ``row_width`` values, the packed leaves, and the build
+        statistics (``stats`` adds the builder's own entries after the common ones)."""
+        recs, children, root, tris, leaf_bits, n_rows, lc = self.finish(
+            tri, keep, leaf_size, fdt, what
+        )
+        idt = _int_for(fdt)
+        nodes = np.zeros((n_rows, max(row_width, rec_width + self.C)), fdt)
+        nodes[:, rec_width : rec_width + self.C] = np.full((n_rows, self.C), n_rows, idt).view(fdt)
+        if self.n_inner:
+            nodes[: self.n_inner, :rec_width] = recs
+            nodes[: self.n_inner, rec_width : rec_width + self.C] = children.astype(idt).view(fdt)
+        stats = {
+            "kind": what,
+            "n_dropped_degenerate": int(n_faces - len(tri)),
+            "n_nodes": int(self.n_inner + len(lc)),
+            "n_inner": int(self.n_inner),
+            "max_depth": int(depth),
+            **stats,
+        }
+        stats = _finish_stats(stats, nodes, tris, len(tri), lc, t_start)
+        return {
+            "nodes": nodes,
+            "tris": tris,
+            "bounds": np.asarray(bounds).astype(fdt),
+            "root": np.array([root], idt),
+            "leaf_bits": leaf_bits,
+            "stack_size": int(stack_size),
+            "stats": stats,
+        }
+
 
 def _finish_stats(stats, nodes, tris, n_tri, leaf_counts, t_start, extra=()):
     nonempty = leaf_counts[leaf_counts > 0]
@@ -335,36 +369,13 @@ def build_kdtree_arrays(
         parent, slot = np.repeat(ids, 2), np.tile([0, 1], n_sp)
         bad = np.repeat(bad[sp], 2)
         depth += 1
-    recs, children, root, tris, leaf_bits, n_rows, lc = tb.finish(tri, keep, leaf_size, fdt, what)
-    idt = _int_for(fdt)
-    nodes = np.zeros((n_rows, 4), fdt)
-    nodes[:, 2:4] = np.full((n_rows, 2), n_rows, idt).view(fdt)
-    if tb.n_inner:
-        nodes[: tb.n_inner, :2] = recs
-        nodes[: tb.n_inner, 2:4] = children.astype(idt).view(fdt)
-    stats = {
-        "kind": what,
-        "n_dropped_degenerate": int(n_faces - n),
-        "n_nodes": int(tb.n_inner + len(lc)),
-        "n_inner": int(tb.n_inner),
-        "max_depth": int(depth),
-        "max_depth_limit": int(max_depth),
-        "costs": {
-            "intersect": intersect_cost,
-            "traversal": traversal_cost,
-            "empty_bonus": empty_bonus,
-        },
-    }
-    stats = _finish_stats(stats, nodes, tris, n, lc, t_start)
-    return {
-        "nodes": nodes,
-        "tris": tris,
-        "bounds": np.stack([root_lo, root_hi]).astype(fdt),
-        "root": np.array([root], idt),
-        "leaf_bits": leaf_bits,
-        "stack_size": max(16, -(-(depth + 2) // 8) * 8),
-        "stats": stats,
-    }
+    costs = {"intersect": intersect_cost, "traversal": traversal_cost, "empty_bonus": empty_bonus}
+    return tb.pack(
+        tri, keep, leaf_size, fdt, what, rec_width=2, n_faces=n_faces, depth=depth,
+        stats={"max_depth_limit": int(max_depth), "costs": costs},
+        bounds=np.stack([root_lo, root_hi]), stack_size=max(16, -(-(depth + 2) // 8) * 8),
+        t_start=t_start,
+    )
 
 
 # ---------------------------------------------------------------------------------- device side

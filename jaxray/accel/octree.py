@@ -27,12 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .bvh import _int_for
 from .kdtree import (
     Child,
     TreeAccel,
     TreeBuilder,
-    _finish_stats,
     make_accel,
     prepare_triangles,
 )
@@ -120,32 +118,12 @@ def build_octree_arrays(vertices, faces, *, max_depth=10, max_prims=8, max_growt
         h = np.repeat(hc, 8)
         parent, slot = np.repeat(ids, 8), np.tile(bits, n_sp)
         depth += 1
-    recs, children, root, tris, leaf_bits, n_rows, lc = tb.finish(tri, keep, leaf_size, fdt, what)
-    idt = _int_for(fdt)
-    nodes = np.zeros((n_rows, 12), fdt)
-    nodes[:, 4:] = np.full((n_rows, 8), n_rows, idt).view(fdt)
-    if tb.n_inner:
-        nodes[: tb.n_inner, :4] = recs
-        nodes[: tb.n_inner, 4:] = children.astype(idt).view(fdt)
-    stats = {
-        "kind": what,
-        "n_dropped_degenerate": int(n_faces - n),
-        "n_nodes": int(tb.n_inner + len(lc)),
-        "n_inner": int(tb.n_inner),
-        "max_depth": int(depth),
-        "max_depth_limit": int(depth_limit),
-        "root_side": float(side),
-    }
-    stats = _finish_stats(stats, nodes, tris, n, lc, t_start)
-    return {
-        "nodes": nodes,
-        "tris": tris,
-        "bounds": np.stack([lo0, lo0 + side]).astype(fdt),
-        "root": np.array([root], idt),
-        "leaf_bits": leaf_bits,
-        "stack_size": max(16, -(-(7 * depth + 2) // 8) * 8),
-        "stats": stats,
-    }
+    return tb.pack(
+        tri, keep, leaf_size, fdt, what, rec_width=4, n_faces=n_faces, depth=depth,
+        stats={"max_depth_limit": int(depth_limit), "root_side": float(side)},
+        bounds=np.stack([lo0, lo0 + side]), stack_size=max(16, -(-(7 * depth + 2) // 8) * 8),
+        t_start=t_start,
+    )
 
 
 def octree_children(rec, ln, tlim, idt, empty):
