@@ -283,7 +283,11 @@ def radius_study(args, out):
                 ("fit_adaptive", model_for("adaptive", 1, r0, 0.0), False),
                 ("fit_adaptive_shape", model_for("adaptive", 1, r0, 0.0), True),
                 *knn_adaptive,
+                ("fit_curvature", model_for("curvature", 1, r0), False),
+                ("fit_curvature_shape", model_for("curvature", 1, r0), True),
             ):
+                if args.fits and name not in args.fits:
+                    continue
                 res = fit_radius(fp, fit_r, model=model, weights=fit_w, fit_shape=fit_shape,
                                  max_steps=args.max_steps)
                 fits[name + suffix] = dict(
@@ -478,6 +482,8 @@ def main(argv=None):
                          "only the uncorrected estimator); both estimators are compared")
     ap.add_argument("--pilot-k", type=int, nargs="*", default=[16, 64],
                     help="k of the fitted k-NN-pilot adaptive radii")
+    ap.add_argument("--fits", nargs="*", default=[],
+                    help="fit columns to run (e.g. fit_global fit_curvature; default: all)")
     ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")
     ap.add_argument("--timing-size", type=int, default=256)
     ap.add_argument("--timing-photons", type=int, default=1_000_000)

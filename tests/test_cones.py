@@ -4,6 +4,7 @@ The oracles: numerical quadrature (normalisation), a constant-density photon lat
 irradiance is known exactly), float64 central differences (gradients), and a reference rendered at
 a known radius from the same photons (the fit must recover the radius)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,11 +14,13 @@ from jaxray._errors import ConfigError
 from jaxray.cones.estimate import (
     AdaptiveRadius,
     ConeProblem,
+    CurvatureRadius,
     GlobalRadius,
     KNNAdaptiveRadius,
     KNNRadius,
     MapGather,
     PerMapRadius,
+    curvature_pilot,
     kernel_sum,
     problem_image,
     radius_model,
@@ -520,3 +523,116 @@ def test_support_distances_find_walls_and_edges_of_a_floor():
     check(pts, rects, (0, 1, 0))
     # the plate's underside (facing down, seen from below): nothing of that orientation beyond it
     check(pts[6:], rects[6:], (0, -1, 0))
+
+
+def _quadratic_problem(seed, q=512, n_mean=150, k=256):
+    """Independent photon neighbourhoods (unit gather radius, Poisson(n_mean) uniform photons,
+    none beyond k) of local quadratic irradiance fields ``E(y) = 1 + lam |y|^2 / 4`` (Laplacian
+    ``lam``, log-spaced over three decades across the queries); the truth at every query is 1."""
+    rng = np.random.default_rng(seed)
+    lam = rng.permutation(np.geomspace(0.03, 30.0, q))
+    d2 = np.full((q, k), np.inf)
+    c = np.zeros((q, k, 3))
+    count = np.zeros(q, np.int32)
+    rho = n_mean / np.pi
+    for i in range(q):
+        n = min(rng.poisson(n_mean), k)
+        rr = np.sort(np.sqrt(rng.uniform(0, 1, n)))
+        d2[i, :n] = rr**2
+        c[i, :n, :] = ((1.0 + 0.25 * lam[i] * rr**2) / rho)[:, None]
+        count[i] = n
+    mp = MapGather(dist2=jnp.asarray(d2, jnp.float32), contrib=jnp.asarray(c, jnp.float32),
+                   count=jnp.asarray(count), overflow=jnp.zeros(q, bool),
+                   gather_radius=jnp.asarray(1.0, jnp.float32))
+    return ConeProblem(maps=(mp,), base=jnp.zeros((q, 3)), width=q, height=1, spp=1), lam
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_curvature_radius_beats_best_global_radius_on_quadratic_fields(seed):
+    """On quadratic fields whose curvature varies across points, the curvature model at its
+    analytic AMSE constants (no fit) has a lower MSE than the best of 40 global radii (measured
+    0.80 of it at seed 0; floors 1e-4 .. 1e-1 give 0.80-0.85), and its radius falls as the
+    curvature grows."""
+    p, lam = _quadratic_problem(seed)
+
+    def err(m):
+        return float(jnp.mean((problem_image(p, m, "gaussian", 4.0) - 1.0) ** 2))
+
+    best = min(err(GlobalRadius(jnp.log(jnp.asarray(r)))) for r in np.geomspace(0.05, 1, 40))
+    model = CurvatureRadius.analytic()
+    assert err(model) < 0.9 * best
+    h, a, beta2, f = (np.asarray(x) for x in curvature_pilot(p.maps[0]))
+    (r,) = model.radii(p)
+    assert np.all(h == 1.0) and np.all((a > 0) & (a <= 1)) and np.all(beta2 >= 0)
+    assert np.all(f == 1.0)
+    hi, lo = lam > np.quantile(lam, 0.8), lam < np.quantile(lam, 0.2)
+    assert np.median(np.asarray(r)[hi]) < 0.7 * np.median(np.asarray(r)[lo])
+
+
+def _curvature_problem(dtype):
+    """A blob on a dim floor (the synthetic views' photons) with overflowing lists (k = 64),
+    an empty list and a list of zero-weight photons, boundary corrected."""
+    rng = np.random.default_rng(7)
+    xy = np.concatenate([rng.uniform(-1, 1, (300, 2)), rng.normal(0.1, 0.1, (300, 2))])
+    q = np.concatenate([rng.uniform(-0.6, 0.6, (10, 2)), [[5.0, 5.0], [0.0, 0.0]]])
+    mp = plane_gather(q, xy, np.full((600, 3), 1e-3), 0.5, 64, dtype=dtype)
+    mp = eqx.tree_at(lambda m: m.contrib, mp, mp.contrib.at[11].set(0.0))
+    b = _half_plane_support(np.abs(q), 2, 8, 0.5)  # some points within r of an edge
+    return ConeProblem(maps=(mp,), base=jnp.zeros((12, 3), dtype), width=4, height=3, spp=1,
+                       support=jnp.asarray(b, dtype))
+
+
+def test_curvature_radius_gradients_match_float64_finite_differences():
+    """d/dtheta of a boundary-corrected image under the curvature model (all five parameters)
+    by reverse and forward mode equal float64 central differences."""
+    with jax.enable_x64(True):
+        prob = _curvature_problem(np.float64)
+        wts = jnp.asarray(np.random.default_rng(8).normal(size=(3, 4, 3)))
+        theta0 = jnp.asarray([-0.3, 0.2, 0.15, np.log(0.02), 0.4])
+
+        def f(t):
+            m = CurvatureRadius(t[:1], t[1], t[2], t[3], t[4])
+            return jnp.sum(problem_image(prob, m, "gaussian", 4.0) * wts)
+
+        g = jax.grad(f)(theta0)
+        jf = jax.jacfwd(f)(theta0)
+        eps = 1e-6
+        fd = np.array([(f(theta0.at[i].add(eps)) - f(theta0.at[i].add(-eps))) / (2 * eps)
+                       for i in range(5)])
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(jf, fd, rtol=1e-6, atol=1e-9)
+        assert np.all(np.abs(fd) > 0)
+
+
+def test_curvature_radius_finite_and_loads_from_params():
+    """Under jax_debug_nans the curvature model's radii and gradients are finite (empty list,
+    zero-weight photons, overflowing lists, points on an edge, extreme parameters, with and
+    without the boundary correction); a fit improves on the analytic start and its params
+    load back through radius_model to the same image."""
+    prob = _curvature_problem(np.float32)
+    ref = jnp.full((3, 4, 3), 0.5)
+    with jax.debug_nans(True):
+        for p in (prob, prob.uncorrected()):
+            @jax.jit
+            def grads(m, p=p):
+                return jax.grad(lambda m: jnp.mean((problem_image(p, m, "gaussian", 4.0) - ref)
+                                                   ** 2))(m)
+
+            for t in ((0.0, 1 / 6, 1 / 6, -4.6, 0.5), (60.0, 5.0, -5.0, 60.0, 5.0),
+                      (-60.0, -5.0, 5.0, -60.0, -5.0)):
+                m = CurvatureRadius(jnp.asarray([t[0]]), *(jnp.asarray(x) for x in t[1:]))
+                (r,) = m.radii(p)
+                assert np.all(np.isfinite(np.asarray(r))) and np.all(np.asarray(r) > 0)
+                for leaf in jax.tree_util.tree_leaves(grads(m)):
+                    assert np.all(np.isfinite(np.asarray(leaf))), t
+    views = _synthetic_views(3)
+    true = _synthetic_views(6, n_photons=20000)  # a smoother reference: more photons
+    refs = [np.asarray(problem_image(v, GlobalRadius(jnp.log(jnp.asarray(0.1))), "gaussian",
+                                     4.0)) for v in true]
+    res = fit_radius(views, refs, model=model_for("curvature", 1, 0.0), max_steps=100)
+    assert res.final_mse < res.initial_mse
+    params = res.params()
+    assert params["model"] == "curvature"
+    again = radius_model(params, 1)
+    np.testing.assert_allclose(problem_image(views[0], again, "gaussian", 4.0),
+                               problem_image(views[0], res.model, "gaussian", 4.0), rtol=1e-5)

@@ -500,6 +500,111 @@ class KNNAdaptiveRadius(eqx.Module):
                 "beta": float(self.beta)}
 
 
+#: Relative squared bias below which the curvature model treats a point as flat, at the start of
+#: a fit (the floor is learnable): the pilot's own noise in ``beta^2`` is of the order of its
+#: relative variance ``a`` (1/64 at 64 photons within the pilot radius).
+CURVATURE_FLOOR = 1e-2
+
+
+def curvature_pilot(
+    mp: MapGather, support: Float[Array, "Q D"] | None = None, shape: float = 4.0
+) -> tuple[Float[Array, " Q"], Float[Array, " Q"], Float[Array, " Q"], Float[Array, " Q"]]:
+    """Pilot statistics of the bias-variance trade-off at each point, from its neighbour list:
+    ``(h, a, beta2, f)``.
+
+    ``h`` is the pilot radius: the gather radius, or the distance to the ``k``-th neighbour where
+    the list overflowed (the sums are complete inside it). (Pilots at ``h / 2`` and ``h / 3``,
+    all else the same, fitted worse in the radius study: held-out MSE 0.92 and 0.94 of the best
+    heuristic at 4,000 photons against 0.88.) With the Gaussian cone of ``shape``
+    at ``h`` and ``h / 2`` (estimates ``E_h``, ``E_h/2``; boundary corrected with ``support``):
+
+    - ``a = sum_j (K_h c_j)^2 / E_h^2``, the estimate's relative variance at ``h`` (a Poisson
+      photon process: ``1 / n_eff``). At radius ``r`` it is ``a (h / r)^2``.
+    - ``beta2``, the relative squared bias at ``h``. On a quadratic field the bias of any
+      normalised radial kernel is ``b r^2`` (``b`` proportional to the Laplacian), so
+      ``E_h/2 - E_h = -3/4 b h^2`` and the bias at ``h`` is ``-4/3 (E_h/2 - E_h)``; its square is
+      debiased by the difference's own variance ``sum_j ((K_h/2 - K_h) c_j)^2`` (clamped at 0).
+
+    The AMSE ``beta2 (r/h)^4 + a (h/r)^2`` is least at ``r = h (a / (2 beta2))^(1/6)``
+    (Silverman; the pilot-Laplacian radius of Kaplanyan & Dachsbacher 2013). Points without
+    photons get ``a = 1`` and ``beta2 = 0``. ``f`` is the kernel's mass on the surface at ``h``
+    (:func:`jaxray.cones.kernels.support_fraction`; 1 without ``support``): small at the
+    surface's edges and corners. Constants of a fit (no gradient)."""
+    R = mp.gather_radius
+    d_k2 = mp.dist2[:, -1]
+    full = mp.overflow & jnp.isfinite(d_k2)
+    h = jnp.where(full, jnp.sqrt(jnp.where(full, d_k2, 0.0)), R)
+    h = jnp.clip(h, R_MIN, R)
+    c = jnp.sum(mp.contrib, axis=-1)  # (Q, k), zero in empty slots
+    s = jnp.asarray(shape, mp.contrib.dtype)
+    w_b, _, _ = _weights("gaussian", mp.dist2, h, s)
+    w_a, _, _ = _weights("gaussian", mp.dist2, 0.5 * h, s)
+    f = jnp.ones_like(h)
+    if support is not None:
+        K = get_kernel("gaussian")
+        f = support_fraction(K, support, h, s)
+        w_b = w_b / f[:, None]
+        w_a = w_a / support_fraction(K, support, 0.5 * h, s)[:, None]
+    e_b = jnp.sum(w_b * c, axis=-1)
+    e_a = jnp.sum(w_a * c, axis=-1)
+    v_b = jnp.sum((w_b * c) ** 2, axis=-1)
+    v_d = jnp.sum(((w_a - w_b) * c) ** 2, axis=-1)
+    has = e_b > 0
+    e2 = jnp.where(has, e_b * e_b, 1.0)
+    a = jnp.where(has, jnp.clip(v_b / e2, 1e-12, 1.0), 1.0)
+    beta2 = jnp.where(has, (16.0 / 9.0) * jnp.maximum((e_a - e_b) ** 2 - v_d, 0.0) / e2, 0.0)
+    return tuple(lax.stop_gradient(x) for x in (h, a, beta2, f))
+
+
+class CurvatureRadius(eqx.Module):
+    """A radius from a pilot estimate of the bias (the irradiance's curvature) as well as the
+    variance (the photon density), per map (:func:`curvature_pilot`'s ``h``, ``a``, ``beta2``)::
+
+        log r = log h + theta_m + p_a log a - p_b log(eps + beta2) + p_f log f
+
+    The AMSE optimum is ``theta_m = -log(2) / 6``, ``p_a = p_b = 1/6``, ``eps = 0``, ``p_f = 0``
+    (:meth:`analytic`); a fit learns all five (``eps`` as ``log_floor``), so it can discount the
+    pilot's noise and the camera samples' share of the error, which the AMSE leaves out. With
+    the boundary correction the pilot estimates are corrected too (an edge is then no curvature),
+    and ``f``, the kernel's mass on the surface, lets the radius shrink at the surface's edges,
+    where a one-sided kernel's bias is first order in the gradient (``O(r)``, not ``O(r^2)``)."""
+
+    log_radius: Float[Array, " n"]
+    variance_power: Float[Array, ""]
+    curvature_power: Float[Array, ""]
+    log_floor: Float[Array, ""]
+    edge_power: Float[Array, ""]
+    #: Shape of the pilot's Gaussian cone.
+    pilot_shape: float = eqx.field(static=True, default=4.0)
+
+    @classmethod
+    def analytic(cls, num_maps: int = 1, floor: float = CURVATURE_FLOOR) -> CurvatureRadius:
+        f32 = jnp.float32
+        return cls(jnp.full((num_maps,), -math.log(2.0) / 6.0, f32), jnp.asarray(1 / 6, f32),
+                   jnp.asarray(1 / 6, f32), jnp.asarray(math.log(floor), f32),
+                   jnp.asarray(0.0, f32))
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        return tuple(self.radius_from_gather(i, mp, problem.support)
+                     for i, mp in enumerate(problem.maps))
+
+    def radius_from_gather(self, i: int, mp: MapGather,
+                           support: Float[Array, "Q D"] | None = None) -> Float[Array, " Q"]:
+        """Map ``i``'s radius at the points of its neighbour lists ``mp``."""
+        h, a, beta2, f = curvature_pilot(mp, support, self.pilot_shape)
+        log_r = (jnp.log(h) + self.log_radius[i] + self.variance_power * jnp.log(a)
+                 - self.curvature_power * jnp.log(jnp.exp(self.log_floor) + beta2)
+                 + self.edge_power * jnp.log(f))
+        return jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX)))
+
+    def describe(self) -> dict:
+        return {"model": "curvature", "radius": [float(x) for x in jnp.exp(self.log_radius)],
+                "variance_power": float(self.variance_power),
+                "curvature_power": float(self.curvature_power),
+                "floor": float(jnp.exp(self.log_floor)), "edge_power": float(self.edge_power),
+                "pilot_shape": self.pilot_shape}
+
+
 def radius_model(spec: dict, num_maps: int):
     """A radius model from its ``describe()`` dict (e.g. a fit result's ``params``)."""
     from .._errors import ConfigError
@@ -514,9 +619,17 @@ def radius_model(spec: dict, num_maps: int):
             return PerMapRadius(jnp.log(r))
         if kind == "adaptive":
             return AdaptiveRadius(jnp.log(r), jnp.asarray(float(spec.get("alpha", 0.0))))
-    except (TypeError, ValueError) as e:
+        if kind == "curvature":
+            f = functools.partial(jnp.asarray, dtype=jnp.float32)
+            return CurvatureRadius(jnp.log(f(r)), f(float(spec["variance_power"])),
+                                   f(float(spec["curvature_power"])),
+                                   f(math.log(float(spec["floor"]))),
+                                   f(float(spec.get("edge_power", 0.0))),
+                                   pilot_shape=float(spec.get("pilot_shape", 4.0)))
+    except (TypeError, ValueError, KeyError) as e:
         raise ConfigError(f"radius model {spec!r}: {e}") from None
-    raise ConfigError(f"radius model is {kind!r}; expected 'global', 'per_map' or 'adaptive'")
+    raise ConfigError(f"radius model is {kind!r}; expected 'global', 'per_map', 'adaptive' or "
+                      "'curvature'")
 
 
 def problem_image(

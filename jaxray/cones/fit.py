@@ -32,7 +32,14 @@ from jax import lax
 from jaxtyping import Array, Float
 
 from .._errors import ConfigError, JaxrayError
-from .estimate import AdaptiveRadius, ConeProblem, GlobalRadius, PerMapRadius, problem_image
+from .estimate import (
+    AdaptiveRadius,
+    ConeProblem,
+    CurvatureRadius,
+    GlobalRadius,
+    PerMapRadius,
+    problem_image,
+)
 from .kernels import get_kernel
 
 SOLVERS = ("lm", "bfgs")
@@ -284,7 +291,8 @@ def truncated_fraction(problems: Sequence[ConeProblem], model) -> float:
 
 
 def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: float = 0.0):
-    """A radius model by name: ``global``, ``per_map`` or ``adaptive``, started at ``radius``."""
+    """A radius model by name: ``global``, ``per_map`` or ``adaptive``, started at ``radius``, or
+    ``curvature`` started at its AMSE optimum."""
     r = np.broadcast_to(np.asarray(radius, np.float64), (num_maps,) if np.ndim(radius) else ())
     if name == "global":
         return GlobalRadius(jnp.log(jnp.asarray(float(np.mean(r)), jnp.float32)))
@@ -293,7 +301,10 @@ def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: 
         return PerMapRadius(jnp.log(jnp.asarray(r, jnp.float32)))
     if name == "adaptive":
         return AdaptiveRadius(jnp.log(jnp.asarray(r, jnp.float32)), jnp.asarray(alpha, jnp.float32))
-    raise ConfigError(f"radius model is {name!r}; expected 'global', 'per_map' or 'adaptive'")
+    if name == "curvature":  # the AMSE optimum (``radius`` is not used: it is relative to h)
+        return CurvatureRadius.analytic(num_maps)
+    raise ConfigError(f"radius model is {name!r}; expected 'global', 'per_map', 'adaptive' or "
+                      "'curvature'")
 
 
 # --------------------------------------------------------------------------------------------
@@ -395,7 +406,8 @@ def load_fit_config(path) -> FitConfig:
         if "kernel" in d:
             kw["kernel"] = _choice(d["kernel"], tuple(sorted(KERNELS)), at.key(d, "kernel"))
         if "model" in d:
-            kw["model"] = _choice(d["model"], ("global", "per_map", "adaptive"), at.key(d, "model"))
+            kw["model"] = _choice(d["model"], ("global", "per_map", "adaptive", "curvature"),
+                                 at.key(d, "model"))
         if "maps" in d:
             kw["maps"] = _choice(d["maps"], MAP_LAYOUTS, at.key(d, "maps"))
         if "solver" in d:
