@@ -22,6 +22,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -116,8 +117,13 @@ def _binned_sah(c, w_lo, w_hi, cnt, cmin, scale, B, area_dt, pool=None):
     k = len(cnt)
     seg = np.repeat(np.arange(k), cnt)
     keys = np.empty(c.shape, np.int64)  # intp: no index casts in bincount and ufunc.at
+    # per axis: counts (3, B * k) and boxes (axis, coordinate, B * k), written in place (stacking
+    # per-axis results cost ~2% of a 1.1M build)
+    n_bin = np.empty((3, k * B), np.int64)
+    blo = np.full((3, 3, k * B), np.inf, w_lo.dtype)
+    bhi = np.full((3, 3, k * B), -np.inf, w_lo.dtype)
 
-    def bin_axis(a, e0, e1):  # bins of triangles e0:e1 on axis a: counts, boxes
+    def bin_axis(a, e0, e1, blo_a, bhi_a):  # bins of triangles e0:e1 on axis a: counts, boxes
         if e0 == 0 and e1 == c.shape[1]:
             t = c[a] - np.repeat(cmin[a], cnt)
             t *= np.repeat(scale[a], cnt)
@@ -131,30 +137,29 @@ def _binned_sah(c, w_lo, w_hi, cnt, cmin, scale, B, area_dt, pool=None):
         np.minimum(key, B - 1, out=key)
         key *= k
         key += sg
-        n_bin = np.bincount(key, minlength=k * B)
-        blo = np.full((3, k * B), np.inf, w_lo.dtype)
-        bhi = np.full((3, k * B), -np.inf, w_lo.dtype)
         for ax in range(3):  # 1-D ufunc.at has a fast path; 2-D is ~50x slower
-            np.minimum.at(blo[ax], key, w_lo[ax, e0:e1])
-            np.maximum.at(bhi[ax], key, w_hi[ax, e0:e1])
-        return n_bin, blo, bhi
+            np.minimum.at(blo_a[ax], key, w_lo[ax, e0:e1])
+            np.maximum.at(bhi_a[ax], key, w_hi[ax, e0:e1])
+        return np.bincount(key, minlength=k * B)
 
     m = c.shape[1]
     if pool is None:
-        binned = [bin_axis(a, 0, m) for a in range(3)]
+        for a in range(3):
+            n_bin[a] = bin_axis(a, 0, m, blo[a], bhi[a])
     else:  # few large nodes: every axis in two halves, in the pool's threads
         h = m // 2
-        halves = [(a, 0, h) for a in range(3)] + [(a, h, m) for a in range(3)]
+        lo2, hi2 = np.full_like(blo, np.inf), np.full_like(bhi, -np.inf)
+        halves = [(a, 0, h, blo[a], bhi[a]) for a in range(3)]
+        halves += [(a, h, m, lo2[a], hi2[a]) for a in range(3)]
         parts = list(pool.map(lambda t: bin_axis(*t), halves))
-        binned = [
-            (p[0] + q[0], np.minimum(p[1], q[1]), np.maximum(p[2], q[2]))
-            for p, q in zip(parts[:3], parts[3:], strict=True)
-        ]
+        np.add(parts[:3], parts[3:], out=n_bin)
+        np.minimum(blo, lo2, out=blo)
+        np.maximum(bhi, hi2, out=bhi)
     # the three axes side by side, (axis, coordinate, bin, node): every step of the bin sweeps
     # is one vector operation over all axes and nodes
-    n_bin = np.stack([b[0] for b in binned]).reshape(3, B, k)
-    blo = np.stack([b[1] for b in binned]).reshape(9, B, k)
-    bhi = np.stack([b[2] for b in binned]).reshape(9, B, k)
+    n_bin = n_bin.reshape(3, B, k)
+    blo = blo.reshape(9, B, k)
+    bhi = bhi.reshape(9, B, k)
     l_lo = _sweep(blo, np.minimum, False).reshape(3, 3, B - 1, k)
     l_hi = _sweep(bhi, np.maximum, False).reshape(3, 3, B - 1, k)
     r_lo = _sweep(blo, np.minimum, True).reshape(3, 3, B - 1, k)
@@ -171,9 +176,15 @@ def _binned_sah(c, w_lo, w_hi, cnt, cmin, scale, B, area_dt, pool=None):
     rows = np.arange(k)
     best_axis, best_split = np.divmod(best, B - 1)
     best_cost = cost.reshape(3 * (B - 1), k)[best, rows]
-    pick = (best_axis[:, None], np.arange(3)[None], best_split[:, None], rows[:, None])
-    box_l = np.stack([l_lo[pick], l_hi[pick]])
-    box_r = np.stack([r_lo[pick], r_hi[pick]])
+    # flat index of (best_axis, coordinate, best_split, node) in the (3, 3, B - 1, k) sweeps: one
+    # take (fancy indexing with four broadcast index arrays was ~4x slower)
+    pick = (best_axis * 3)[:, None] + np.arange(3)
+    pick *= B - 1
+    pick += best_split[:, None]
+    pick *= k
+    pick += rows[:, None]
+    box_l = np.stack([np.take(l_lo, pick), np.take(l_hi, pick)])
+    box_r = np.stack([np.take(r_lo, pick), np.take(r_hi, pick)])
     return best_axis, best_split, best_cost, box_l, box_r, keys
 
 
@@ -263,7 +274,7 @@ def _split_levels(
             # the best split
             sel = np.repeat(best_axis * total, cnt)
             sel += np.arange(total)
-            go_left = keys.ravel()[sel] <= np.repeat(best_split * k + np.arange(k), cnt)
+            go_left = np.take(keys, sel) <= np.repeat(best_split * k + np.arange(k), cnt)
             del sel, keys
         del c
         fallback = ~np.isfinite(best_cost)  # all centroids in one bin: split the range in half
@@ -271,10 +282,10 @@ def _split_levels(
             fb = np.nonzero(np.repeat(fallback, cnt))[0]
             fb_node = np.repeat(np.arange(k), cnt)[fb]
             go_left[fb] = fb - offsets[fb_node] < cnt[fb_node] // 2
-        # stable partition inside every node
-        cl = np.cumsum(go_left)  # lefts up to and including each triangle
-        base = cl[offsets] - go_left[offsets]  # lefts before each node
-        n_left = np.append(base[1:], cl[-1]) - base
+        # stable partition inside every node: its lefts, then its rights, each in working order
+        lefts = np.flatnonzero(go_left)
+        base = np.searchsorted(lefts, offsets)  # lefts before each node
+        n_left = np.append(base[1:], len(lefts)) - base
         ch_count = np.stack([n_left, cnt - n_left], axis=1).reshape(-1)
         ch_start = np.stack([open_start, open_start + n_left], axis=1).reshape(-1)
         ch_lo = np.stack([box_l[0], box_r[0]], axis=1).reshape(-1, 3)
@@ -287,7 +298,7 @@ def _split_levels(
                 np.minimum.at(ch_lo[:, ax], fb_child, w_lo[ax][fb])
                 np.maximum.at(ch_hi[:, ax], fb_child, w_hi[ax][fb])
         # new working set: triangles of the open children first (child after child), those of
-        # leaf children after them; one inverse permutation moves everything
+        # leaf children after them; dst0: every child's first slot there
         ch_open = ch_count > leaf_size
         sizes = np.where(ch_open, ch_count, 0)
         m_open = int(sizes.sum())
@@ -296,20 +307,18 @@ def _split_levels(
         leaf0 = np.zeros(2 * k, np.int64)
         np.cumsum((ch_count - sizes)[:-1], out=leaf0[1:])
         dst0 = np.where(ch_open, dst0, m_open + leaf0)
-        # destination: the child's first slot plus the triangle's rank in the child (a left
-        # triangle's: the lefts before it in its node; a right one's: the rights before it)
-        ids = np.arange(total)
-        dst = np.where(
-            go_left,
-            np.repeat(dst0[0::2] - base - 1, cnt) + cl,
-            np.repeat(dst0[1::2] - offsets + base, cnt) + (ids - cl),
-        )
-        src = np.empty(total, np.int64)
-        src[dst] = ids
-        del dst, cl, go_left
+        # the working order's lefts then its rights hold every child's triangles contiguously:
+        # gather them child after child in the order of dst0 (ranks and an inverse permutation
+        # took ~2x the passes)
+        side = np.concatenate([lefts, np.flatnonzero(~go_left)])
+        z0 = np.stack([base, len(lefts) + offsets - base], axis=1)  # each child's first in side
+        del lefts, go_left
+        by_dst = np.concatenate([np.flatnonzero(ch_open), np.flatnonzero(~ch_open)])
+        src = np.take(side, _ranges(z0.reshape(-1)[by_dst], ch_count[by_dst]))
+        del side
         if m_open < total:  # triangles of new leaves: to their final place
             leaves_c = np.nonzero(~ch_open & (ch_count > 0))[0]
-            order[_ranges(ch_start[leaves_c], ch_count[leaves_c])] = w_id[src[m_open:]]
+            order[_ranges(ch_start[leaves_c], ch_count[leaves_c])] = np.take(w_id, src[m_open:])
         if sampled.any():  # exact boxes of sampled nodes' leaf children from their triangles
             lc = np.nonzero(np.repeat(sampled, 2) & ~ch_open & (ch_count > 0))[0]
             ch_lo[lc], ch_hi[lc] = np.inf, -np.inf
@@ -327,6 +336,15 @@ def _split_levels(
             ch_hi[oc[sel]] = np.maximum.reduceat(w_hi, dst0[oc], axis=1).T[sel]
         levels.append((ch_start, ch_count, ch_lo, ch_hi))
         start, count = ch_start, ch_count
+
+
+def _corner_boxes(vt, corner_cols, w_lo, w_hi, c):
+    """Component ``c`` of every triangle's box into ``w_lo[c], w_hi[c]``, from the vertices
+    ``vt`` (3, n_vertices) and the faces' corner ids ``corner_cols`` (3, n): 1-D gathers (2-D
+    ``take`` along axis 1 was ~25% slower)."""
+    p = [np.take(vt[c], corner_cols[i]) for i in range(3)]
+    np.minimum(np.minimum(p[0], p[1], out=w_lo[c]), p[2], out=w_lo[c])
+    np.maximum(np.maximum(p[0], p[1], out=w_hi[c]), p[2], out=w_hi[c])
 
 
 def build_bvh_arrays(
@@ -358,11 +376,21 @@ def build_bvh_arrays(
         )
     if threads is None:
         threads = min(2, os.cpu_count() or 1)  # the machines this is measured on have 2
+    # one pool for the whole build: the face checks, the triangle boxes, the top levels' binning,
+    # the subtree jobs, and the leaf-order triangle gather beside the node assembly
+    with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
+        return _build(
+            vertices, faces, fdt, leaf_size, bins, traversal_cost, bin_sample, pool, t_start
+        )
+
+
+def _build(vertices, faces, fdt, leaf_size, bins, traversal_cost, bin_sample, pool, t_start):
+    """``build_bvh_arrays`` past its argument checks; ``pool``: a thread pool or None."""
+    pmap = pool.map if pool else map
     leaf_bits = max(1, int(np.ceil(np.log2(leaf_size))))
-    if threads > 1 and len(faces) > 65536:  # the two halves in two threads
+    if pool and len(faces) > 65536:  # the two halves in two threads
         h = len(faces) // 2
-        with ThreadPoolExecutor(2) as ex:
-            ok = list(ex.map(lambda f: valid_faces(vertices, f), (faces[:h], faces[h:])))
+        ok = list(pool.map(lambda f: valid_faces(vertices, f), (faces[:h], faces[h:])))
         keep = np.nonzero(np.concatenate(ok))[0]
     else:
         keep = np.nonzero(valid_faces(vertices, faces))[0]
@@ -373,10 +401,11 @@ def build_bvh_arrays(
         raise ValueError(f"build_accel(kind='bvh'): too many triangles ({n}) for int32 leaf refs")
     # build math in the storage precision (float32 by default: bounds are exact, SAH is a heuristic)
     vt = np.ascontiguousarray(vertices.astype(fdt).T)
-    corners = [np.take(vt, kept[:, i], axis=1) for i in range(3)]  # (3, n) each
-    w_lo = np.minimum(np.minimum(corners[0], corners[1]), corners[2])
-    w_hi = np.maximum(np.maximum(corners[0], corners[1]), corners[2])
-    del corners
+    corner_cols = np.ascontiguousarray(kept.T)
+    w_lo, w_hi = np.empty((3, n), fdt), np.empty((3, n), fdt)
+
+    list(pmap(partial(_corner_boxes, vt, corner_cols, w_lo, w_hi), range(3)))
+    del corner_cols
 
     if n:
         root_lo, root_hi = w_lo.min(axis=1), w_hi.max(axis=1)
@@ -392,28 +421,36 @@ def build_bvh_arrays(
     opts = (order, leaf_size, bins, area_dt, bin_sample)
     # the top levels together (their binning in the threads), then the subtree of every open node
     # of the first level with _FORK_OPEN open nodes on its own: independent jobs, largest first
-    with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
-        levels, firsts, work = _split_levels(
-            *work, *root[:2], *opts, stop_open=_FORK_OPEN, pool=pool
-        )
-        levels.insert(0, root)
-        top_start, top_count = levels[-1][:2]
-        is_open = np.nonzero(top_count > leaf_size)[0]
-        oc = top_count[is_open]
-        cut = np.concatenate([[0], np.cumsum(oc)])
-        jobs = [
-            (*(w[..., cut[j] : cut[j + 1]] for w in work), top_start[i : i + 1], oc[j : j + 1])
-            for j, i in enumerate(is_open)
-        ]
-        del work
+    levels, firsts, work = _split_levels(*work, *root[:2], *opts, stop_open=_FORK_OPEN, pool=pool)
+    levels.insert(0, root)
+    top_start, top_count = levels[-1][:2]
+    is_open = np.nonzero(top_count > leaf_size)[0]
+    oc = top_count[is_open]
+    cut = np.concatenate([[0], np.cumsum(oc)])
+    jobs = [
+        (*(w[..., cut[j] : cut[j + 1]] for w in work), top_start[i : i + 1], oc[j : j + 1])
+        for j, i in enumerate(is_open)
+    ]
+    del work
 
-        def run(j):  # drops the job's share of the top working set once it is split
-            job, jobs[j] = jobs[j], None
-            return _split_levels(*job, *opts)[:2]
+    def run(j):  # drops the job's share of the top working set once it is split
+        job, jobs[j] = jobs[j], None
+        return _split_levels(*job, *opts)[:2]
 
-        lpt = np.argsort(-oc, kind="stable").tolist()
-        done = dict(zip(lpt, (pool.map if pool else map)(run, lpt), strict=True))
+    lpt = np.argsort(-oc, kind="stable").tolist()
+    done = dict(zip(lpt, pmap(run, lpt), strict=True))
     done = [done[j] for j in range(len(oc))]
+    idt = _int_for(fdt)
+
+    def gather_tris():  # the triangles in leaf order (`order` is final once the jobs are done)
+        tris = np.empty((_capacity(n + leaf_size, 256), 10), fdt)
+        tris[n:] = 0
+        corner_ids = np.take(kept, order, axis=0).reshape(-1)
+        tris[:n, :9] = np.take(vertices.astype(fdt), corner_ids, axis=0).reshape(n, 9)
+        tris[:n, 9] = np.take(keep, order).astype(idt).view(fdt)
+        return tris
+
+    tris_job = pool.submit(gather_tris) if pool else None
     n_lv = [[len(x[1]) for x in lv] for lv, _ in done]
 
     def shifts(d):  # first index of every job's nodes in the merged level d below the fork
@@ -452,7 +489,6 @@ def build_bvh_arrays(
     n_rows = _capacity(n_inner, 64)  # padded row count = the sentinel "no node" index
     inner_index = np.full(len(start), -1, np.int64)
     inner_index[inner] = np.arange(n_inner)
-    idt = _int_for(fdt)
 
     def ref_of(b):
         leaf_ref = _traverse.leaf_ref((start[b] << leaf_bits) | np.maximum(count[b] - 1, 0), fdt)
@@ -467,8 +503,8 @@ def build_bvh_arrays(
         b_ref = np.array([n_rows])
     else:
         la, rb = left[inner], right[inner]
-        a_box = np.concatenate([nlo[la], nhi[la]], axis=1)
-        b_box = np.concatenate([nlo[rb], nhi[rb]], axis=1)
+        a_box = np.concatenate([np.take(nlo, la, axis=0), np.take(nhi, la, axis=0)], axis=1)
+        b_box = np.concatenate([np.take(nlo, rb, axis=0), np.take(nhi, rb, axis=0)], axis=1)
         a_ref, b_ref = ref_of(la), ref_of(rb)
     refs = np.stack([a_ref, b_ref, np.zeros_like(a_ref), np.zeros_like(a_ref)], axis=1).astype(idt)
     nodes = np.empty((n_rows, 16), fdt)
@@ -476,12 +512,7 @@ def build_bvh_arrays(
     nodes[:, 12:16] = np.array([n_rows, n_rows, 0, 0], idt).view(fdt)
     nodes[:n_inner] = np.concatenate([a_box.astype(fdt), b_box.astype(fdt), refs.view(fdt)], axis=1)
 
-    prim = keep[order].astype(idt)
-    tris = np.empty((_capacity(n + leaf_size, 256), 10), fdt)
-    tris[n:] = 0
-    corner_ids = np.take(kept, order, axis=0).reshape(-1)
-    tris[:n, :9] = np.take(vertices.astype(fdt), corner_ids, axis=0).reshape(n, 9)
-    tris[:n, 9] = prim.view(fdt)
+    tris = tris_job.result() if tris_job else gather_tris()
 
     # SAH cost (relative to the root surface area; traversal cost per inner node, 1 per triangle)
     root_area = _half_area(root_lo, root_hi)
