@@ -107,6 +107,9 @@ def main(argv=None):
     )
     ap.add_argument("--skip-subdivided", action="store_true")
     ap.add_argument(
+        "--build-only", action="store_true", help="the builds only (69k and, unless skipped, 1.1M)"
+    )
+    ap.add_argument(
         "--build-reps", type=int, default=3, help="builds per mesh and renderer (best time kept)"
     )
     ap.add_argument(
@@ -180,65 +183,66 @@ def main(argv=None):
     }
 
     # ---------------------------------------------------------------- traversal
-    if args.cpu_time:
-        peer.load()[1].set_thread_count(1)
-        res["machine"]["mitsuba_threads_traversal"] = peer.thread_count()
-    rays = benchmark_rays(V, int(np.sqrt(args.rays)), args.rays)
-    f_int = jax.jit(intersect_sharded)
-    f_coh = jax.jit(partial(intersect_sharded, coherent=True))
-    f_occ = jax.jit(occluded_sharded)
-    k = args.oracle_rays
-    for name in ("coherent", "incoherent"):
-        o, d = rays[name]
-        oj, dj = jnp.asarray(o), jnp.asarray(d)
-        # camera rays in pixel order: jaxray's packet traversal (as its integrators use for them)
-        jt, jc, h = time_jax(f_coh if name == "coherent" else f_int, bvh, oj, dj, clock=clock)
-        mt, m_t, m_p = peer.time_intersect(scene, o, d)
+    if not args.build_only:  # traversal (skipped with --build-only)
         if args.cpu_time:
-            mt = mitsuba_cpu_time(scene, o, d)
-        ht, hp = np.asarray(h.t), np.asarray(h.prim)
-        sub = np.random.default_rng(1).choice(len(o), size=min(k, len(o)), replace=False)
-        b = intersect_brute(V, F, o[sub], d[sub])
-        res[name] = {
+            peer.load()[1].set_thread_count(1)
+            res["machine"]["mitsuba_threads_traversal"] = peer.thread_count()
+        rays = benchmark_rays(V, int(np.sqrt(args.rays)), args.rays)
+        f_int = jax.jit(intersect_sharded)
+        f_coh = jax.jit(partial(intersect_sharded, coherent=True))
+        f_occ = jax.jit(occluded_sharded)
+        k = args.oracle_rays
+        for name in ("coherent", "incoherent"):
+            o, d = rays[name]
+            oj, dj = jnp.asarray(o), jnp.asarray(d)
+            # camera rays in pixel order: jaxray's packet traversal (as its integrators use for them)
+            jt, jc, h = time_jax(f_coh if name == "coherent" else f_int, bvh, oj, dj, clock=clock)
+            mt, m_t, m_p = peer.time_intersect(scene, o, d)
+            if args.cpu_time:
+                mt = mitsuba_cpu_time(scene, o, d)
+            ht, hp = np.asarray(h.t), np.asarray(h.prim)
+            sub = np.random.default_rng(1).choice(len(o), size=min(k, len(o)), replace=False)
+            b = intersect_brute(V, F, o[sub], d[sub])
+            res[name] = {
+                "n_rays": len(o),
+                "hit_fraction": float(np.mean(hp >= 0)),
+                "jaxray_s": jt,
+                "jaxray_compile_s": jc,
+                "jaxray_mrays_s": len(o) / jt / 1e6,
+                "mitsuba_s": mt,
+                "mitsuba_mrays_s": len(o) / mt / 1e6,
+                "ratio_jaxray_over_mitsuba": (len(o) / jt) / (len(o) / mt),
+                "vs_mitsuba": agreement(ht, hp, m_t, m_p),
+                "vs_brute_subset": agreement(ht[sub], hp[sub], np.asarray(b.t), np.asarray(b.prim)),
+            }
+            if name == "coherent":
+                st1, _, h1 = time_jax(f_int, bvh, oj, dj, clock=clock)
+                res[name]["traversal"] = f"packets of {bvh.packet} rays"
+                res[name]["jaxray_single_ray_mrays_s"] = len(o) / st1 / 1e6
+                res[name]["packets_equal_single_ray"] = bool(
+                    np.array_equal(np.asarray(h1.prim), hp) and np.array_equal(np.asarray(h1.t), ht)
+                )
+        o, d, tm = rays["shadow"]
+        tm_j = jnp.asarray(tm * (1 - 1e-4))
+        jt, jc, occ = time_jax(f_occ, bvh, jnp.asarray(o), jnp.asarray(d), tm_j, clock=clock)
+        mt, m_occ = peer.time_occluded(scene, o, d, tm * (1 - 1e-4))
+        if args.cpu_time:
+            mt = mitsuba_cpu_time(scene, o, d, tm * (1 - 1e-4))
+        occ = np.asarray(occ)
+        sub = np.random.default_rng(2).choice(len(o), size=min(k, len(o)), replace=False)
+        ob = np.asarray(occluded_brute(V, F, o[sub], d[sub], np.asarray(tm_j)[sub]))
+        res["shadow"] = {
             "n_rays": len(o),
-            "hit_fraction": float(np.mean(hp >= 0)),
+            "occluded_fraction": float(occ.mean()),
             "jaxray_s": jt,
             "jaxray_compile_s": jc,
             "jaxray_mrays_s": len(o) / jt / 1e6,
             "mitsuba_s": mt,
             "mitsuba_mrays_s": len(o) / mt / 1e6,
-            "ratio_jaxray_over_mitsuba": (len(o) / jt) / (len(o) / mt),
-            "vs_mitsuba": agreement(ht, hp, m_t, m_p),
-            "vs_brute_subset": agreement(ht[sub], hp[sub], np.asarray(b.t), np.asarray(b.prim)),
+            "ratio_jaxray_over_mitsuba": mt / jt,
+            "agree_vs_mitsuba": float(np.mean(occ == m_occ)),
+            "agree_vs_brute_subset": float(np.mean(occ[sub] == ob)),
         }
-        if name == "coherent":
-            st1, _, h1 = time_jax(f_int, bvh, oj, dj, clock=clock)
-            res[name]["traversal"] = f"packets of {bvh.packet} rays"
-            res[name]["jaxray_single_ray_mrays_s"] = len(o) / st1 / 1e6
-            res[name]["packets_equal_single_ray"] = bool(
-                np.array_equal(np.asarray(h1.prim), hp) and np.array_equal(np.asarray(h1.t), ht)
-            )
-    o, d, tm = rays["shadow"]
-    tm_j = jnp.asarray(tm * (1 - 1e-4))
-    jt, jc, occ = time_jax(f_occ, bvh, jnp.asarray(o), jnp.asarray(d), tm_j, clock=clock)
-    mt, m_occ = peer.time_occluded(scene, o, d, tm * (1 - 1e-4))
-    if args.cpu_time:
-        mt = mitsuba_cpu_time(scene, o, d, tm * (1 - 1e-4))
-    occ = np.asarray(occ)
-    sub = np.random.default_rng(2).choice(len(o), size=min(k, len(o)), replace=False)
-    ob = np.asarray(occluded_brute(V, F, o[sub], d[sub], np.asarray(tm_j)[sub]))
-    res["shadow"] = {
-        "n_rays": len(o),
-        "occluded_fraction": float(occ.mean()),
-        "jaxray_s": jt,
-        "jaxray_compile_s": jc,
-        "jaxray_mrays_s": len(o) / jt / 1e6,
-        "mitsuba_s": mt,
-        "mitsuba_mrays_s": len(o) / mt / 1e6,
-        "ratio_jaxray_over_mitsuba": mt / jt,
-        "agree_vs_mitsuba": float(np.mean(occ == m_occ)),
-        "agree_vs_brute_subset": float(np.mean(occ[sub] == ob)),
-    }
 
     # ---------------------------------------------------------------- subdivided build
     if not args.skip_subdivided:
@@ -279,6 +283,8 @@ def main(argv=None):
             f"{'build 1.1M [s]':14s} {b['jaxray_s']:12.3f} {b['mitsuba_s']:12.3f} {b['ratio_jaxray_over_mitsuba']:8.2f}"
         )
     for name in ("coherent", "incoherent", "shadow"):
+        if name not in res:
+            continue
         r = res[name]
         print(
             f"{name + ' [Mr/s]':14s} {r['jaxray_mrays_s']:12.3f} {r['mitsuba_mrays_s']:12.3f} {r['ratio_jaxray_over_mitsuba']:8.3f}"
