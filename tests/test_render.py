@@ -96,6 +96,40 @@ def test_image_independent_of_lane_pool(accel):
     np.testing.assert_allclose(image(None), full, rtol=1e-6, atol=1e-7)
 
 
+def test_path_leaf_slots_do_not_change_the_image(monkeypatch):
+    """The path tracer runs the BVH's traversal with its own leaf-slot count (``PATH_LEAF_FRACTION``)
+    where the BVH leaves it to traversal; the schedule changes, the hits and the image do not."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxray.integrators import path
+    from jaxray.render import make_integrator
+    from jaxray.scene.arrays import scene_arrays
+
+    scene = jaxray.load_scene("cornell-box").replace(accel="bvh")
+    scene = scene.replace(camera=dataclasses.replace(scene.camera, width=12, height=10))
+    arrays, _ = scene_arrays(scene)
+    assert arrays.accel.leaf_lanes == 0
+    lanes = arrays.accel.lanes
+    assert path._path_accel(arrays.accel, 10**6).leaf_lanes == lanes // path.PATH_LEAF_FRACTION
+    # fewer rays than lanes: a fraction of the lanes traversal runs
+    assert path._path_accel(arrays.accel, 400).leaf_lanes == 400 // path.PATH_LEAF_FRACTION
+    # a BVH with its own setting keeps it
+    own = dataclasses.replace(arrays.accel, leaf_lanes=3)
+    assert path._path_accel(own, 10**6).leaf_lanes == 3
+    integ = make_integrator(scene)
+    idx = jnp.arange(12 * 10 * 4, dtype=jnp.int32)
+
+    def image(fraction):
+        monkeypatch.setattr(path, "PATH_LEAF_FRACTION", fraction)
+        f = jax.jit(lambda a, k: path._trace(integ, a, k, idx, 4))
+        return np.asarray(f(arrays, jax.random.key(3))[0])
+
+    tuned_image, plain_image = image(4), image(8)  # 8: the BVH's own lanes / 8
+    assert np.isfinite(tuned_image).all() and tuned_image.mean() > 0
+    np.testing.assert_array_equal(tuned_image, plain_image)
+
+
 @pytest.mark.parametrize("lanes", [0, -3, 2.5, True])
 def test_lane_pool_size_is_checked(lanes):
     from jaxray.integrators.path import PathIntegrator

@@ -18,6 +18,7 @@ a path are passed to traversal as inactive, so they cost no traversal work.
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 from typing import NamedTuple
 
@@ -27,7 +28,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
-from ..accel import BruteForce, intersect, occluded
+from ..accel import BVH, BruteForce, intersect, occluded
 from ..camera.generate import generate_ray
 from ..emitters import point as point_light
 from ..geometry.frame import (
@@ -46,6 +47,15 @@ from ..scene.arrays import SceneArrays
 #: Persistent lanes with the brute-force accel (measured on the Cornell box, one core, 256^2 x 2
 #: spp: 1.2x the samples/s of all samples in flight; 2048..16384 within noise).
 BRUTE_LANES = 4096
+
+#: Leaf-test slots of the binary BVH's traversal for the path's rays, as a fraction of its lanes,
+#: where the BVH leaves the choice to traversal (``leaf_lanes=0``: lanes / 8). A path's rays in a
+#: closed scene wait at leaves more often than rays from outside the mesh. Measured on
+#: bunny-in-box's segment-2 and shadow rays (one thread, CPU time, same run, 2048 lanes): lanes/4
+#: 0.85x the traversal time of lanes/8 (closest hits 0.88x, shadow rays 0.84x); lanes/5.3 0.87x,
+#: lanes/2.7 0.89x, lanes/2 0.95x; 4096 lanes with lanes/4 0.93x. The whole path tracer, 128^2 x 2
+#: spp: 0.91x (diffuse bunny) and 0.90x (glass) the CPU time per sample, the same image.
+PATH_LEAF_FRACTION = 4
 
 #: Uniform numbers one bounce consumes: light pick, 2 light position, 3 BSDF (direction and lobe),
 #: roulette.
@@ -204,12 +214,22 @@ def _pool_size(integrator: PathIntegrator, scene: SceneArrays, n: int) -> int:
     return n
 
 
+def _path_accel(accel, n_rays: int):
+    """``accel`` with the traversal settings for ``n_rays`` path rays per query
+    (``PATH_LEAF_FRACTION`` of the lanes that traversal runs, ``min(lanes, n_rays)``)."""
+    if isinstance(accel, BVH) and accel.width == 2 and accel.leaf_lanes == 0:
+        pool = min(accel.lanes, n_rays)
+        return dataclasses.replace(accel, leaf_lanes=max(1, pool // PATH_LEAF_FRACTION))
+    return accel
+
+
 def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, spp):
     n = sample_index.shape[0]
     if n == 0:
         return jnp.zeros((0, 3), scene.tri_p.dtype), jnp.zeros((0,), bool)
     max_depth, rr_depth = integrator.max_depth, integrator.rr_depth
     L = _pool_size(integrator, scene, n)
+    accel = _path_accel(scene.accel, L)
     # Every iteration advances each lane holding a path by one segment, and a lane whose path
     # ended takes the next queued sample at once: while samples are queued all L lanes work, so
     # there are at most n * max_depth / L such iterations, then at most max_depth drain the pool.
@@ -226,7 +246,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
     def step(carry):
         st, queued, out = carry
         live = st.pos < n
-        hits = intersect(scene.accel, st.o, st.d, st.tmax, active=live)
+        hits = intersect(accel, st.o, st.d, st.tmax, active=live)
         hit = live & (hits.prim >= 0)
         prim = jnp.maximum(hits.prim, 0)
         v = scene.tri_p[prim]
@@ -261,7 +281,7 @@ def _trace(integrator: PathIntegrator, scene: SceneArrays, key, sample_index, sp
         )
         nee = more & ok_l
         blocked = occluded(
-            scene.accel, so, sd, jnp.full((L,), 1.0 - SHADOW_EPSILON, dtype), active=nee
+            accel, so, sd, jnp.full((L,), 1.0 - SHADOW_EPSILON, dtype), active=nee
         )
         radiance = radiance + jnp.where((nee & ~blocked)[:, None], st.beta * contrib, 0.0)
         beta = st.beta * bs.weight
