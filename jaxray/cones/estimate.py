@@ -567,7 +567,8 @@ class CurvatureRadius(eqx.Module):
     pilot's noise and the camera samples' share of the error, which the AMSE leaves out. With
     the boundary correction the pilot estimates are corrected too (an edge is then no curvature),
     and ``f``, the kernel's mass on the surface, lets the radius shrink at the surface's edges,
-    where a one-sided kernel's bias is first order in the gradient (``O(r)``, not ``O(r^2)``)."""
+    where a one-sided kernel's bias is first order in the gradient (``O(r)``, not ``O(r^2)``).
+    The radius is at most ``h``."""
 
     log_radius: Float[Array, " n"]
     variance_power: Float[Array, ""]
@@ -595,7 +596,10 @@ class CurvatureRadius(eqx.Module):
         log_r = (jnp.log(h) + self.log_radius[i] + self.variance_power * jnp.log(a)
                  - self.curvature_power * jnp.log(jnp.exp(self.log_floor) + beta2)
                  + self.edge_power * jnp.log(f))
-        return jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX)))
+        # at most h: the list is complete only within it (unclamped, the fit at 16,000 photons
+        # grew radii past the k-th neighbour in 56 % of the held-out samples: truncated sums,
+        # held-out MSE 0.98 of the best heuristic)
+        return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
 
     def describe(self) -> dict:
         return {"model": "curvature", "radius": [float(x) for x in jnp.exp(self.log_radius)],
