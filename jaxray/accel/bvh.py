@@ -338,13 +338,24 @@ def _split_levels(
         start, count = ch_start, ch_count
 
 
-def _corner_boxes(vt, corner_cols, w_lo, w_hi, c):
-    """Component ``c`` of every triangle's box into ``w_lo[c], w_hi[c]``, from the vertices
-    ``vt`` (3, n_vertices) and the faces' corner ids ``corner_cols`` (3, n): 1-D gathers (2-D
-    ``take`` along axis 1 was ~25% slower)."""
-    p = [np.take(vt[c], corner_cols[i]) for i in range(3)]
-    np.minimum(np.minimum(p[0], p[1], out=w_lo[c]), p[2], out=w_lo[c])
-    np.maximum(np.maximum(p[0], p[1], out=w_hi[c]), p[2], out=w_hi[c])
+def _checked_boxes(vt, cols, ok, w_lo, w_hi, half):
+    """Faces ``e0:e1 = half`` of ``cols`` (3, n_faces: corner vertex ids): ``valid_faces`` into ``ok``
+    and their boxes into ``w_lo, w_hi`` (3, n_faces), from one 1-D gather per corner and component
+    of ``vt`` (3, n_vertices; float32 or float64). The area test in float64, as ``valid_faces``;
+    the boxes in ``w_lo``'s dtype (the storage precision: rounding is monotone, so rounding the
+    bounds equals bounding the rounded corners). One gather for both: half the gathers of
+    ``valid_faces`` then the boxes."""
+    e0, e1 = half
+    p = [[np.take(vt[c], cols[i, e0:e1]) for c in range(3)] for i in range(3)]  # corner, comp.
+    a = [np.subtract(p[1][c], p[0][c], dtype=np.float64) for c in range(3)]
+    b = [np.subtract(p[2][c], p[0][c], dtype=np.float64) for c in range(3)]
+    v = (a[1] * b[2] != a[2] * b[1]) | (a[2] * b[0] != a[0] * b[2]) | (a[0] * b[1] != a[1] * b[0])
+    del a, b
+    for c in range(3):
+        v &= np.isfinite(p[0][c]) & np.isfinite(p[1][c]) & np.isfinite(p[2][c])
+        w_lo[c, e0:e1] = np.minimum(np.minimum(p[0][c], p[1][c]), p[2][c])
+        w_hi[c, e0:e1] = np.maximum(np.maximum(p[0][c], p[1][c]), p[2][c])
+    ok[e0:e1] = v
 
 
 def build_bvh_arrays(
@@ -388,24 +399,24 @@ def _build(vertices, faces, fdt, leaf_size, bins, traversal_cost, bin_sample, po
     """``build_bvh_arrays`` past its argument checks; ``pool``: a thread pool or None."""
     pmap = pool.map if pool else map
     leaf_bits = max(1, int(np.ceil(np.log2(leaf_size))))
-    if pool and len(faces) > 65536:  # the two halves in two threads
-        h = len(faces) // 2
-        ok = list(pool.map(lambda f: valid_faces(vertices, f), (faces[:h], faces[h:])))
-        keep = np.nonzero(np.concatenate(ok))[0]
-    else:
-        keep = np.nonzero(valid_faces(vertices, faces))[0]
+    # every face's validity and box from one gather of its corners; above 65,536 faces the two
+    # halves in two threads
+    nf = len(faces)
+    ok, w_lo, w_hi = np.empty(nf, bool), np.empty((3, nf), fdt), np.empty((3, nf), fdt)
+    vt = np.asarray(vertices)
+    vt = np.ascontiguousarray((vt if vt.dtype in (np.float32, np.float64) else vt.astype(float)).T)
+    cols = np.ascontiguousarray(faces.T)
+    halves = [(0, nf // 2), (nf // 2, nf)] if pool and nf > 65536 else [(0, nf)]
+    list(pmap(partial(_checked_boxes, vt, cols, ok, w_lo, w_hi), halves))
+    del cols, vt
+    keep = np.nonzero(ok)[0]
+    if len(keep) < nf:
+        w_lo, w_hi = np.take(w_lo, keep, axis=1), np.take(w_hi, keep, axis=1)
     kept = np.take(faces, keep, axis=0)  # take: ~3x faster than fancy indexing of rows
     n = len(kept)
     max_code = ((n + leaf_size) << leaf_bits) + _traverse.leaf_bias(fdt)
     if n and max_code >= np.iinfo(np.int32).max and fdt == np.float32:
         raise ValueError(f"build_accel(kind='bvh'): too many triangles ({n}) for int32 leaf refs")
-    # build math in the storage precision (float32 by default: bounds are exact, SAH is a heuristic)
-    vt = np.ascontiguousarray(vertices.astype(fdt).T)
-    corner_cols = np.ascontiguousarray(kept.T)
-    w_lo, w_hi = np.empty((3, n), fdt), np.empty((3, n), fdt)
-
-    list(pmap(partial(_corner_boxes, vt, corner_cols, w_lo, w_hi), range(3)))
-    del corner_cols
 
     if n:
         root_lo, root_hi = w_lo.min(axis=1), w_hi.max(axis=1)
