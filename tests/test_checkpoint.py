@@ -112,24 +112,26 @@ def test_progressive_callbacks_at_chosen_passes_see_the_renders_of_fewer_samples
     """Passes between callbacks are enqueued without waiting; the running mean handed to the
     callback after pass k is exactly the image of a render of (k + 1) passes, and the final image
     is the one of a render without callbacks."""
+    # 8 samples per pass on the scene of test_resumed_render_equals_uninterrupted: its compiled
+    # pass program is reused (4 per pass compiled a second path tracer for this test alone).
     scene = sphere_cavity(albedo=0.5, width=8, height=8)
-    kw = {"seed": 4, "spp_per_pass": 4, "progress": False}
-    full = jaxray.render(scene, spp=32, **kw)
+    kw = {"seed": 4, "spp_per_pass": 8, "progress": False}
+    full = jaxray.render(scene, spp=64, **kw)
     assert full.stats["waits"] == 1 and full.stats["passes"] == 8
     calls = []
-    r = jaxray.render(scene, spp=32, callback=lambda i, img, s: calls.append((i, img.copy(), s)),
+    r = jaxray.render(scene, spp=64, callback=lambda i, img, s: calls.append((i, img.copy(), s)),
                       callback_at=lambda n: {0, 3, n - 1}, **kw)  # fmt: skip
     assert [c[0] for c in calls] == [0, 3, 7] and r.stats["waits"] == 3
     np.testing.assert_array_equal(r.image, full.image)
     np.testing.assert_array_equal(calls[-1][1], full.image)
-    np.testing.assert_array_equal(calls[1][1], jaxray.render(scene, spp=16, **kw).image)
-    assert [c[2]["spp"] for c in calls] == [4, 16, 32]
+    np.testing.assert_array_equal(calls[1][1], jaxray.render(scene, spp=32, **kw).image)
+    assert [c[2]["spp"] for c in calls] == [8, 32, 64]
     times = [c[2]["time_s"] for c in calls]
     assert 0 < times[0] < times[1] < times[2] == r.stats["time_s"]
     # A checkpoint saved after every pass calls back after every pass too (the experiment
     # runner saves its progressive log with each checkpoint).
     seen = []
-    jaxray.render(scene, spp=32, callback=lambda i, img, s: seen.append(i),
+    jaxray.render(scene, spp=64, callback=lambda i, img, s: seen.append(i),
                   callback_at=lambda n: {n - 1}, checkpoint=tmp_path / "c.npz",
                   checkpoint_every_s=0.0, **kw)  # fmt: skip
     assert seen == list(range(8))
