@@ -35,7 +35,8 @@ def _with_inner_object(scene, material: Material, kind="sphere", size=0.3, cente
     [
         (Material("mirror", reflectance=(1.0, 1.0, 1.0)), "sphere"),
         (Material("dielectric", params=(("eta", 1.5),)), "cube"),
-        (Material("dielectric", params=(("eta", 1.0),)), "sphere"),
+        # a cube, as the glass: the same scene structure, so the two share one compiled program
+        (Material("dielectric", params=(("eta", 1.0),)), "cube"),
     ],
     ids=["mirror", "glass", "index-matched"],
 )
@@ -60,7 +61,8 @@ def test_lossless_delta_object_in_furnace_is_invisible(material, kind):
 
 
 def test_absorbing_glass_is_darker_and_finite():
-    base = sphere_cavity(albedo=0.0, emission=1.0, max_depth=24, rr_depth=100, width=16, height=16)
+    # 24x24 as the furnace test above: the glass cube's compiled program is reused
+    base = sphere_cavity(albedo=0.0, emission=1.0, max_depth=24, rr_depth=100, width=24, height=24)
     glass = Material("dielectric", params=(("eta", 1.5), ("specular_transmittance", (0.5, 0.5, 0.5))))
     img = jaxray.render(_with_inner_object(base, glass, "cube"), spp=16, progress=False).image
     assert np.isfinite(img).all()
