@@ -135,8 +135,10 @@ def test_point_lit_diffuse_plane_is_analytic(mode):
 
 def test_gouraud_equals_phong_on_a_flat_surface():
     """On a flat surface the interpolated normal is the face normal: Phong equals flat exactly.
-    Under a distant light the shading is constant across a face and Gouraud equals Phong."""
-    far = {"light": (0.0, 0.0, 1e4), "intensity": 1e8, "n": 2}
+    Under a distant light the shading is constant across a face and Gouraud equals Phong. The
+    plane of the test above (one quad, same resolution): its three compiled programs are reused
+    (a 2x2 grid compiled three more)."""
+    far = {"light": (0.0, 0.0, 1e4), "intensity": 1e8}
     imgs = {m: render(plane_scene(raycast(m), **far)) for m in ("flat", "phong", "gouraud")}
     np.testing.assert_allclose(imgs["phong"], imgs["flat"], rtol=1e-6)
     np.testing.assert_allclose(imgs["gouraud"], imgs["phong"], rtol=1e-4)
