@@ -68,7 +68,14 @@ def test_photon_integrator_caustic_map(caustic_scene, caustic_ref):
     assert starved_b < 0.75 * got_b, (starved_b, got_b)
 
 
-@pytest.mark.parametrize("guide", [0.0, 0.5])
+#: The converging SPPM render's settings; the interrupted render below reuses its compiled pass.
+CAUSTIC_SPPM = {"photons_per_pass": 16_384, "initial_radius": 0.02}
+
+
+# guide 0.5 is slow (its own SPPM compile, ~27 s CPU of 52 for the pair): SPPM hands ``guide`` to
+# the photon emitter only, whose mixture pdf keeps the flux unbiased; that stays covered by
+# test_photons.py::test_guided_emission_is_unbiased_and_aims_at_specular_surfaces.
+@pytest.mark.parametrize("guide", [0.0, pytest.param(0.5, marks=pytest.mark.slow)])
 def test_caustic_converges_towards_path_traced_reference(caustic_scene, caustic_ref, guide):
     # guide 0.5: half the photons aimed at the glass sphere (mixture pdf): the same limit.
     ref = caustic_ref
@@ -77,7 +84,7 @@ def test_caustic_converges_towards_path_traced_reference(caustic_scene, caustic_
     def record(i, image, stats):
         errors[i + 1] = relmse(image, ref)
 
-    scene = _sppm(caustic_scene, photons_per_pass=16_384, initial_radius=0.02, guide=guide)
+    scene = _sppm(caustic_scene, **CAUSTIC_SPPM, guide=guide)
     result = jaxray.render(scene, spp=32, seed=3, progress=False, callback=record)
     e = [errors[k] for k in (1, 4, 32)]
     assert e[0] > e[1] > e[2], errors
@@ -112,12 +119,10 @@ def test_radius_update_follows_alpha_rule():
     assert ((ratio > 0.6) & (ratio < 1)).all()
 
 
-def test_interrupted_sppm_render_resumes_exactly(tmp_path):
-    scene = _sppm(
-        sphere_cavity(albedo=0.5, emission=None, point_intensity=1.0, width=6, height=6),
-        photons_per_pass=1024,
-        initial_radius=0.1,
-    )
+def test_interrupted_sppm_render_resumes_exactly(caustic_scene, tmp_path):
+    # The converging render's scene and settings (guide 0.0): its compiled pass is reused (a
+    # 6x6 cavity of its own cost a 22 s CPU compile).
+    scene = _sppm(caustic_scene, **CAUSTIC_SPPM, guide=0.0)
     full = jaxray.render(scene, spp=4, seed=5, progress=False)
     ckpt = tmp_path / "sppm.ckpt.npz"
 
