@@ -177,3 +177,36 @@ def test_cone_integrator_boundary_correction(box):
     assert abs(stats[16][0] - 1) < abs(stats[0][0] - 1), stats
     assert stats[16][1] < stats[0][1], stats
     print(json.dumps(stats))
+
+
+def test_cone_integrator_renders_with_fitted_curvature_radius(box, tmp_path):
+    """``integrator: cone`` with a curvature model fitted on the training view (``radius_file``;
+    its pilot from the integrator's own k = 96 neighbour lists within the same gather radius as
+    the fit's) renders a finite image with a lower MSE than the heuristic radius (same seed, so
+    the same photons and camera samples), and ``radius_model: curvature`` without a file (the
+    analytic constants, boundary corrected: its radii reach the gather radius, where the plain
+    disc loses mass past the box's edges, measured mean 0.951 of the reference without the
+    correction) renders a finite image whose mean is within 5 % of the reference."""
+    scene = box["views"]["train"]
+    ref = box["refs"]["train"]
+    res = fit_radius([box["probs"]["train"]], [ref], model=model_for("curvature", 1, 0.0),
+                     weights=[box["weights"]["train"]])
+    assert res.final_mse < res.initial_mse
+    fit_file = tmp_path / "fit.json"
+    fit_file.write_text(json.dumps(res.to_json()))
+    m = box["weights"]["train"] > 0
+    errs = {}
+    pilot = (("gather_radius", GATHER), ("pilot_k", 96))
+    for name, params in (("heuristic", ()), ("fitted", (("radius_file", str(fit_file)), *pilot)),
+                         ("analytic", (("radius_model", "curvature"), ("support_directions", 16),
+                                       *pilot))):
+        s = scene.replace(integrator=IntegratorSettings(
+            type="cone", max_depth=6, spp_per_pass=2,
+            params=(("num_photons", N_PHOTONS), *params)))
+        out = render(s, spp=4, progress=False)
+        assert np.all(np.isfinite(out.image)) and out.stats["nonfinite_samples"] == 0
+        errs[name] = (float(np.mean((out.image - ref)[m] ** 2)),
+                      float(out.image[m].mean() / ref[m].mean()))
+    assert errs["fitted"][0] < errs["heuristic"][0], errs
+    assert errs["analytic"][1] == pytest.approx(1.0, abs=0.05), errs
+    print(json.dumps(errs))

@@ -11,13 +11,18 @@ leaves only photons that scattered at least once in the maps (Jensen's split wit
 gather). ``maps: caustic_global`` splits the photons into a caustic map (L S+ D) and a global map,
 each with its own radius.
 
-The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map`` or
-``adaptive`` with ``alpha``), or ``radius_file``, the ``fit.json`` that ``jaxray fit`` wrote (its
-kernel and shape are used too). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
+The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map``,
+``adaptive`` with ``alpha``, or ``curvature``), or ``radius_file``, the ``fit.json`` that ``jaxray
+fit`` wrote (its kernel and shape are used too; also a fit result of the study
+``experiments/cone_fit.py``, whose ``params`` are the same). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
 1.25 % (caustic) of the scene's bounding-sphere radius. Rendering sums over *every* photon within
 the radius (``jaxray.photons.grid.accumulate``; only fits need bounded neighbour lists). The
 adaptive model's pilot density counts the photons within ``gather_radius`` (default twice the
-base radius), to which its radii are clipped. ``support_directions: 16`` turns on the boundary
+base radius), to which its radii are clipped. The curvature model
+(:class:`jaxray.cones.estimate.CurvatureRadius`; without a ``radius_file`` at its analytic AMSE
+constants, ``radius`` then being its factor ``exp(theta)``) takes its pilot from the ``pilot_k``
+(default 256) nearest photons within ``gather_radius`` (default 30 % of the bounding-sphere
+radius, the radius study's), as a fit does. ``support_directions: 16`` turns on the boundary
 correction (each estimate divided by the kernel's mass on the surface around the point, from the
 surface's edges in that many directions; a ``radius_file`` fitted with it turns it on).
 """
@@ -33,10 +38,13 @@ import jax.numpy as jnp
 
 from .._errors import SceneError
 from ..cones.estimate import (
+    CURVATURE_FLOOR,
     MAP_LAYOUTS,
     AdaptiveRadius,
+    CurvatureRadius,
     camera_points,
     fixed_radius_estimate,
+    gather_map,
     map_members,
     support_distances,
 )
@@ -48,7 +56,9 @@ from ..scene.arrays import SceneArrays
 #: Relative radii of the heuristic defaults (fractions of the bounding-sphere radius).
 HEURISTIC_GLOBAL = 0.05
 HEURISTIC_CAUSTIC = 0.0125
-RADIUS_MODELS = ("global", "per_map", "adaptive")
+RADIUS_MODELS = ("global", "per_map", "adaptive", "curvature")
+#: The curvature model's default gather radius (fraction of the bounding-sphere radius).
+CURVATURE_GATHER = 0.3
 
 
 def _floats(value, what: str) -> tuple[float, ...]:
@@ -80,6 +90,9 @@ class ConeIntegrator(eqx.Module):
     #: Directions of the boundary correction (0: off): estimates are divided by the kernel's
     #: mass on the surface (``jaxray.cones.estimate.support_distances``).
     support_directions: int = eqx.field(static=True)
+    #: The curvature model's (variance_power, curvature_power, floor, edge_power, pilot_shape).
+    curvature: tuple = eqx.field(static=True)
+    pilot_k: int = eqx.field(static=True)
 
     def __init__(
         self,
@@ -97,7 +110,9 @@ class ConeIntegrator(eqx.Module):
         direct: bool = False,
         cos_min: float = 0.8,
         support_directions: int = 0,
+        pilot_k: int = 256,
     ):
+        curv = (1 / 6, 1 / 6, CURVATURE_FLOOR, 0.0, 4.0)
         self.radius_file = str(radius_file)
         if self.radius_file:
             spec = self._read_fit(self.radius_file)
@@ -107,6 +122,13 @@ class ConeIntegrator(eqx.Module):
             radius_model = spec["model"]
             radius = spec["radius"]
             alpha = spec.get("alpha", 0.0)
+            if radius_model == "curvature":
+                try:
+                    curv = tuple(float(spec.get(k, d)) for k, d in (
+                        ("variance_power", None), ("curvature_power", None), ("floor", None),
+                        ("edge_power", 0.0), ("pilot_shape", 4.0)))
+                except (KeyError, TypeError, ValueError) as e:
+                    raise SceneError(f"{radius_file}: curvature model params: {e}") from None
         if kernel not in KERNELS:
             raise ValueError(f"kernel is {kernel!r}; expected one of {sorted(KERNELS)}")
         if maps not in MAP_LAYOUTS:
@@ -119,7 +141,8 @@ class ConeIntegrator(eqx.Module):
         if model not in RADIUS_MODELS:
             raise ValueError(f"radius_model is {model!r}; expected one of {RADIUS_MODELS}")
         for name, v, lo in (("max_depth", max_depth, 1), ("num_photons", num_photons, 1),
-                            ("rr_depth", rr_depth, 1), ("support_directions", support_directions, 0)):
+                            ("rr_depth", rr_depth, 1), ("support_directions", support_directions, 0),
+                            ("pilot_k", pilot_k, 1)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} is {v!r}; expected an integer >= {lo}")
         self.max_depth, self.rr_depth, self.num_photons = max_depth, rr_depth, num_photons
@@ -132,6 +155,8 @@ class ConeIntegrator(eqx.Module):
         self.direct = bool(direct)
         self.cos_min = float(cos_min)
         self.support_directions = support_directions
+        self.curvature = curv
+        self.pilot_k = pilot_k
 
     @staticmethod
     def _read_fit(path: str) -> dict:
@@ -175,8 +200,25 @@ class ConeIntegrator(eqx.Module):
         radiance = vp.radiance
         members = map_members(photons, self.maps, self.direct)
         rqs = []
+        support = None
+        if self.radius_model == "curvature":
+            R = (jnp.asarray(self.gather_radius, r.dtype) if self.gather_radius > 0
+                 else CURVATURE_GATHER * 0.5 * scene_diagonal(scene))
+            if self.support_directions > 0:  # the pilot is boundary corrected too (as in a fit)
+                support = support_distances(scene, vp, R, directions=self.support_directions,
+                                            cos_min=self.cos_min)
+            theta = jnp.log(jnp.asarray([g if g > 0 else 2.0 ** (-1 / 6) for g in (
+                self.radius if len(self.radius) == n else self.radius * n)], r.dtype))
+            vpow, cpow, floor, epow, pilot_shape = self.curvature
+            model = CurvatureRadius(theta, jnp.asarray(vpow, r.dtype), jnp.asarray(cpow, r.dtype),
+                                    jnp.log(jnp.asarray(floor, r.dtype)),
+                                    jnp.asarray(epow, r.dtype), pilot_shape=pilot_shape)
         for i, member in enumerate(members):
-            if self.radius_model == "adaptive":
+            if self.radius_model == "curvature":
+                mp = gather_map(scene, vp, photons, member, gather_radius=R, k=self.pilot_k,
+                                cos_min=self.cos_min)
+                rqs.append(jnp.minimum(model.radius_from_gather(i, mp, support), R))
+            elif self.radius_model == "adaptive":
                 R = jnp.maximum(self.gather_radius, r[i]) if self.gather_radius > 0 else 2.0 * r[i]
                 cnt = fixed_radius_estimate(scene, vp, photons, member, jnp.full((q,), R),
                                             kernel=self.kernel, shape=self.shape,
@@ -185,7 +227,7 @@ class ConeIntegrator(eqx.Module):
                 rqs.append(jnp.minimum(model.radius_from_density(i, cnt / (jnp.pi * R * R)), R))
             else:
                 rqs.append(jnp.full((q,), r[i]))
-        if self.support_directions > 0:
+        if self.support_directions > 0 and support is None:
             support = support_distances(scene, vp, jnp.max(jnp.stack(rqs)),
                                         directions=self.support_directions, cos_min=self.cos_min)
         for member, rq in zip(members, rqs, strict=True):
