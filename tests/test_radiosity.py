@@ -3,6 +3,7 @@ Cornell box at patch resolution, exact form factors, clear errors for unsupporte
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +16,11 @@ from jaxray.scene.arrays import scene_arrays
 from jaxray.scene.description import IntegratorSettings, Material
 
 from .helpers import sphere_cavity
+
+#: One compiled solve for the enclosure and reciprocity tests (same cavity, same settings; a
+#: jit of a fresh lambda per test compiled it twice, ~11 s CPU each).
+_solve = eqx.filter_jit(solve)
+FF64 = RadiosityIntegrator(subdivisions=1, samples=64)
 
 
 def radiosity(**params):
@@ -45,9 +51,7 @@ def test_closed_uniform_enclosure_is_analytic():
     B = E / (1 - rho) everywhere (all orders of interreflection), here L = 1 / (1 - 0.5) = 2."""
     scene = sphere_cavity(albedo=0.5, subdivisions=1, width=8, height=8)
     arrays, _ = scene_arrays(scene)
-    sol = jax.jit(lambda a, k: solve(RadiosityIntegrator(subdivisions=2), a, key=k))(
-        arrays, jax.random.key(0)
-    )
+    sol = _solve(FF64, arrays, key=jax.random.key(0))
     np.testing.assert_allclose(np.asarray(sol.form_factors).sum(1), 1.0, atol=1e-5)
     np.testing.assert_allclose(np.asarray(sol.radiance), 2.0, rtol=1e-5)
     img = jaxray.render(scene.replace(integrator=radiosity(subdivisions=2)), spp=1,
@@ -59,10 +63,8 @@ def test_reciprocity_of_form_factors():
     """A_i F_ij = A_j F_ji. Without occluders (a convex cavity) the estimate is the exact
     point-to-polygon factor averaged over sample points of patch i, so reciprocity holds up to
     that average's sampling error (64 points per patch)."""
-    arrays, _ = scene_arrays(sphere_cavity(subdivisions=1, width=4, height=4))
-    sol = jax.jit(lambda a, k: solve(RadiosityIntegrator(subdivisions=1, samples=64), a, key=k))(
-        arrays, jax.random.key(1)
-    )
+    arrays, _ = scene_arrays(sphere_cavity(albedo=0.5, subdivisions=1, width=8, height=8))
+    sol = _solve(FF64, arrays, key=jax.random.key(1))
     F, A = np.asarray(sol.form_factors), np.asarray(sol.area)
     AF = A[:, None] * F
     big = AF > 1e-2 * AF.max()
