@@ -1,6 +1,7 @@
 """The binary BVH's host build (``jaxray.accel.bvh.build_bvh_arrays``): tree invariants, the
-binned-SAH choice at the root against a direct per-plane evaluation, and independence of the tree
-from the number of build threads. Traversal against the oracle is in ``test_accel.py``."""
+binned-SAH choice at the root against a direct per-plane evaluation, independence of the tree
+from the number of build threads, and the kept faces and stored corners for any vertex dtype.
+Traversal against the oracle is in ``test_accel.py``."""
 
 import os
 import pathlib
@@ -195,6 +196,33 @@ def test_valid_faces_halves_in_threads():
         n = arrs["stats"]["n_triangles"]
         np.testing.assert_array_equal(np.sort(arrs["tris"][:n, 9].view(np.int32)), keep)
     np.testing.assert_array_equal(one["nodes"], two["nodes"])
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.int64])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_kept_faces_and_triangles_for_any_vertex_dtype(dtype, threads):
+    """The builder's own validity test and corner gather (one gather for both, per half in the
+    threads above 65,536 faces) keep exactly ``valid_faces``' faces and store their corners as
+    float32 rows, for float16/32/64 and integer vertices with NaN, inf and zero-area faces."""
+    rng = np.random.default_rng(7)
+    V = rng.normal(size=(5000, 3)) * 40
+    F = rng.integers(0, len(V), size=(70000, 3))
+    F[:300, 2] = F[:300, 0]  # repeated corner: zero area
+    F[300:600] = F[300:600, [0, 1, 1]]
+    if np.issubdtype(dtype, np.floating):
+        V[3] = np.nan
+        V[11, 2] = np.inf
+    V = V.astype(dtype)
+    keep = np.nonzero(valid_faces(V, F))[0]
+    assert len(F) - 20000 < len(keep) < len(F) - 600
+    arrs = build_bvh_arrays(V, F, threads=threads)
+    n = arrs["stats"]["n_triangles"]
+    assert n == len(keep)
+    prim = arrs["tris"][:n, 9].view(np.int32)
+    np.testing.assert_array_equal(np.sort(prim), keep)
+    corners = V.astype(np.float32)[F[prim]].reshape(n, 9)
+    np.testing.assert_array_equal(arrs["tris"][:n, :9], corners)
+    _assert_valid_tree(V.astype(np.float32), F, arrs, 4)
 
 
 def test_bin_sample_must_be_zero_or_at_least_two():

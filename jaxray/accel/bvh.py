@@ -339,12 +339,12 @@ def _split_levels(
 
 
 def _checked_boxes(vt, cols, ok, w_lo, w_hi, half):
-    """Faces ``e0:e1 = half`` of ``cols`` (3, n_faces: corner vertex ids): ``valid_faces`` into ``ok``
-    and their boxes into ``w_lo, w_hi`` (3, n_faces), from one 1-D gather per corner and component
-    of ``vt`` (3, n_vertices; float32 or float64). The area test in float64, as ``valid_faces``;
-    the boxes in ``w_lo``'s dtype (the storage precision: rounding is monotone, so rounding the
-    bounds equals bounding the rounded corners). One gather for both: half the gathers of
-    ``valid_faces`` then the boxes."""
+    """Faces ``e0:e1 = half`` of ``cols`` (3, n_faces: corner vertex ids): ``valid_faces`` into
+    ``ok`` and their boxes into ``w_lo, w_hi`` (3, n_faces), from one 1-D gather per corner and
+    component of ``vt`` (3, n_vertices; float32 or float64). The area test in float64, as
+    ``valid_faces``; the boxes in ``w_lo``'s dtype (the storage precision: rounding is monotone,
+    so rounding the bounds equals bounding the rounded corners). One gather for both: half the
+    gathers of ``valid_faces`` then the boxes."""
     e0, e1 = half
     p = [[np.take(vt[c], cols[i, e0:e1]) for c in range(3)] for i in range(3)]  # corner, comp.
     a = [np.subtract(p[1][c], p[0][c], dtype=np.float64) for c in range(3)]
@@ -400,7 +400,8 @@ def _build(vertices, faces, fdt, leaf_size, bins, traversal_cost, bin_sample, po
     pmap = pool.map if pool else map
     leaf_bits = max(1, int(np.ceil(np.log2(leaf_size))))
     # every face's validity and box from one gather of its corners; above 65,536 faces the two
-    # halves in two threads
+    # halves in two threads. Boxes (build math) in the storage precision (float32 by default:
+    # bounds are exact, SAH is a heuristic)
     nf = len(faces)
     ok, w_lo, w_hi = np.empty(nf, bool), np.empty((3, nf), fdt), np.empty((3, nf), fdt)
     vt = np.asarray(vertices)
