@@ -14,18 +14,24 @@ surfaces end their branch.
 
 ``max_depth`` (static) counts ray generations as the path tracer counts segments: 1 sees
 emitters only, 2 adds direct light at the first hit, each further level one more specular
-bounce. The tree is traced breadth-first with static shapes: level ``k`` holds ``2**k`` ray slots
-per camera sample (inactive slots cost no traversal), so ``max_depth`` is limited to 12.
+bounce. The tree is traced breadth-first with static shapes: level ``k`` has ``2**k`` ray slots
+per camera sample, its live rays compacted to the front of a buffer of ``2**(max_depth - 1)``
+slots per sample that every level after the camera rays reuses in one loop (inactive slots cost
+no traversal), so ``max_depth`` is limited to 12.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 from ..accel import intersect, occluded
+from ..accel.base import AbstractAccel
 from ..geometry.frame import (
     SHADOW_EPSILON,
     coordinate_system,
@@ -79,8 +85,21 @@ def _uniforms(key, sample_index, slot, dims):
     return jax.vmap(one)(sample_index, slot)
 
 
-def _flat(x, m):
-    return x.reshape((m,) + x.shape[2:])
+class _Rays(NamedTuple):
+    """One ray generation, compacted: the first ``count`` entries are live."""
+
+    o: Float[Array, "C 3"]
+    d: Float[Array, "C 3"]
+    tmax: Float[Array, " C"]
+    beta: Float[Array, "C 3"]  # throughput from the camera
+    owner: Int[Array, " C"]  # position of the ray's camera sample in the batch
+    slot: Int[Array, " C"]  # heap slot in the sample's ray tree (unique over all levels)
+    active: Bool[Array, " C"]
+
+
+#: Rays shaded per block in the generations after the first (blocks past the live rays are
+#: skipped, so shading costs what the live rays need, not the buffer's size).
+SHADE_BLOCK = 4096
 
 
 def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, spp):
@@ -88,49 +107,31 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
     o, d, tmax = camera_rays(scene, key, sample_index, spp, jitter=jitter)
     dtype = o.dtype
     is_delta_kind = jnp.asarray([isinstance(t, _DELTA_CLASSES) for t in scene.bsdf_tables])
-    # Level-k arrays are (2**k, N, ...): slot-major, so that children concatenate.
-    beta = jnp.ones((1, n, 3), dtype)
-    active = jnp.ones((1, n), bool)
-    o, d, tmax = o[None], d[None], tmax[None]
-    radiance = jnp.zeros((n, 3), dtype)
     u_refl = jnp.array([0.5, 0.5, 0.0], dtype)  # u[2] < F: the reflected lobe whenever F > 0
     u_refr = jnp.array([0.5, 0.5, 1.0 - 2.0**-24], dtype)  # the refracted one whenever F < 1
-    for level in range(max_depth):
-        width = beta.shape[0]
-        m = width * n
-        hits = intersect(
-            scene.accel,
-            _flat(o, m),
-            _flat(d, m),
-            _flat(tmax, m),
-            active=_flat(active, m),
-            coherent=level == 0,  # camera rays in pixel order
-        )
-        hit = _flat(active, m) & (hits.prim >= 0)
+
+    def shade(rays: _Rays, hits, level):
+        """Emission, the shadow ray and the specular children of rays with ``hits``: (radiance
+        (k, 3) without the direct light, direct light if unshadowed, shadow origin, segment, whether
+        to trace it, reflected children, refracted children). ``level`` may be traced; at
+        ``max_depth - 1`` only emission counts (no shadow rays, no children)."""
+        hit = rays.active & (hits.prim >= 0)
         prim = jnp.maximum(hits.prim, 0)
         v = scene.tri_p[prim]
         ng = scene.tri_n[prim]
         uv = hits.uv
         p = v[:, 0] + uv[:, :1] * (v[:, 1] - v[:, 0]) + uv[:, 1:] * (v[:, 2] - v[:, 0])
-        wo = -_flat(d, m)
+        wo = -rays.d
         cos_o = jnp.sum(ng * wo, axis=-1)
-        b = _flat(beta, m)
-        le = jnp.where((hit & (cos_o > 0))[:, None], scene.tri_emission[prim], 0.0)
-        contrib = b * le
+        b = rays.beta
+        emitted = b * jnp.where((hit & (cos_o > 0))[:, None], scene.tri_emission[prim], 0.0)
+        more = level + 1 < max_depth
         mat = scene.tri_material[prim]
-        kind = scene.mat_kind[mat]
-        delta = is_delta_kind[kind]
-        last = level + 1 == max_depth
-        if last:
-            radiance = radiance + contrib.reshape(width, n, 3).sum(0)
-            break
-        sample_rep = jnp.tile(sample_index, width)
-        slot = jnp.repeat(jnp.arange(width) + width, n)  # heap numbering: unique per level
-        u = _uniforms(key, sample_rep, slot, _DIMS)
-
+        delta = is_delta_kind[scene.mat_kind[mat]]
+        u = _uniforms(key, sample_index[rays.owner], rays.slot, _DIMS)
         extent = vertex_extent(v, p)
 
-        def shade(p, ng, wo, mat, u, extent):
+        def one(p, ng, wo, mat, u, extent):
             s, t = coordinate_system(ng)
             kind, tables = _bsdf(scene, mat)
             wo_l = to_local(wo, s, t, ng)
@@ -145,30 +146,90 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
                 keep = (bs.pdf > 0) & (same_side == want_refl)
                 wi = to_world(bs.wi, s, t, ng)
                 children.append(
-                    (
-                        offset_origin(p, ng, wi, extent),
-                        wi,
-                        jnp.where(keep, bs.pdf, 0.0) * bs.weight,
-                        keep,
-                    )
+                    (offset_origin(p, ng, wi, extent), wi, jnp.where(keep, bs.pdf, 0.0) * bs.weight,
+                     keep)
                 )
             return f * li, ok, so, y - so, children
 
-        direct, ok, so, sd, children = jax.vmap(shade)(p, ng, wo, mat, u, extent)
-        nee = hit & ~delta & ok & jnp.any(direct > 0, axis=-1)
+        direct, ok, so, sd, children = jax.vmap(one)(p, ng, wo, mat, u, extent)
+        nee = more & hit & ~delta & ok & jnp.any(direct > 0, axis=-1)
+        # heap slots as in a breadth-first tree whose level k holds 2**k slots per sample, the
+        # reflected children first: slot s = 2**k + j has children 2**k + s and 2**(k+1) + s
+        width = jnp.left_shift(1, level)
+        inf = jnp.full(rays.tmax.shape, jnp.inf, dtype)
+        refl, refr = (
+            _Rays(co, cd, inf, b * cw, rays.owner, rays.slot + width * (1 + c),
+                  more & hit & delta & keep & jnp.any(cw > 0, axis=-1))
+            for c, (co, cd, cw, keep) in enumerate(children)
+        )
+        return emitted, b * direct, so, sd, nee, refl, refr
+
+    def generation(rays: _Rays, count, level, coherent: bool):
+        """Trace one generation (live rays first, ``count`` of them; None: all live): (radiance
+        per ray (C, 3), children: reflected then refracted (2C,))."""
+        m = rays.o.shape[0]
+        hits = intersect(scene.accel, rays.o, rays.d, rays.tmax, active=rays.active,
+                         coherent=coherent)
+        if count is None:
+            out = shade(rays, hits, level)
+        else:
+            B = min(m, SHADE_BLOCK)  # divides m (``size`` below)
+            piece = lambda i: lambda a: lax.dynamic_slice_in_dim(a, i * B, B)
+            out = jax.eval_shape(shade, jax.tree_util.tree_map(piece(0), rays),
+                                 jax.tree_util.tree_map(piece(0), hits), level)
+            out = jax.tree_util.tree_map(lambda x: jnp.zeros((m,) + x.shape[1:], x.dtype), out)
+
+            def block(i, out):
+                def run(out):
+                    part = shade(jax.tree_util.tree_map(piece(i), rays),
+                                 jax.tree_util.tree_map(piece(i), hits), level)
+                    return jax.tree_util.tree_map(
+                        lambda a, x: lax.dynamic_update_slice_in_dim(a, x, i * B, 0), out, part)
+
+                return lax.cond(i * B < count, run, lambda out: out, out)
+
+            out = lax.fori_loop(0, m // B, block, out)
+        emitted, direct, so, sd, nee, refl, refr = out
         blocked = occluded(
             scene.accel, so, sd, jnp.full((m,), 1.0 - SHADOW_EPSILON, dtype), active=nee
         )
-        contrib = contrib + jnp.where((nee & ~blocked)[:, None], b * direct, 0.0)
-        radiance = radiance + contrib.reshape(width, n, 3).sum(0)
-        new = []
-        for co, cd, cw, keep in children:
-            alive = hit & delta & keep & jnp.any(cw > 0, axis=-1)
-            new.append((co, cd, b * cw, alive))
-        o, d, beta, active = (
-            jnp.concatenate([c[i].reshape((width, n) + c[i].shape[1:]) for c in new])
-            for i in range(4)
-        )
-        tmax = jnp.full(active.shape, jnp.inf, dtype)
+        radiance = emitted + jnp.where((nee & ~blocked)[:, None], direct, 0.0)
+        return radiance, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), refl, refr)
+
+    def compact(kids: _Rays, size: int):
+        """The live children at the front of a generation of ``size`` rays (their order kept),
+        and how many there are."""
+        pos = jnp.where(kids.active, jnp.cumsum(kids.active, dtype=jnp.int32) - 1, size)
+        put = lambda a: jnp.zeros((size,) + a.shape[1:], a.dtype).at[pos].set(a, mode="drop")
+        return jax.tree_util.tree_map(put, kids), jnp.sum(kids.active, dtype=jnp.int32)
+
+    # Every generation runs in one loop over a buffer that holds the largest (2**(D-1) slots per
+    # sample, rounded up to whole shading blocks; only live rays are traversed and shaded), so
+    # compile time does not grow with max_depth: the unrolled levels compiled two traversals
+    # each. Measured (CPU time, same session): the glass slab test's scene at max_depth 5,
+    # compile and render 25.7 -> 8.5 s; compile and first pass of materials-box at 256^2 x 4 spp, max_depth 5: 64 -> 33 s, a further pass
+    # 3.6 -> 4.4 s (the per-level work over the whole buffer: compaction, traversal set-up).
+    # Camera rays go first on their own where the accel has a packet traversal for them (the
+    # BVH: ~2x the rays/s of single rays).
+    size = n << (max_depth - 1)
+    size = -(-size // min(size, SHADE_BLOCK)) * min(size, SHADE_BLOCK)
+    cam = _Rays(o, d, tmax, jnp.ones((n, 3), dtype), jnp.arange(n, dtype=jnp.int32),
+                jnp.ones((n,), jnp.int32), jnp.ones((n,), bool))
+    packets = type(scene.accel).intersect_coherent is not AbstractAccel.intersect_coherent
+
+    def body(level, carry):
+        radiance, rays, count = carry
+        contrib, kids = generation(rays, count, level, coherent=False)
+        radiance = radiance.at[rays.owner].add(jnp.where(rays.active[:, None], contrib, 0.0))
+        return (radiance, *compact(kids, size))
+
+    if packets:
+        radiance, kids = generation(cam, None, 0, coherent=True)
+        first, carry = 1, (radiance, *compact(kids, size))
+    else:
+        fill = lambda a: jnp.zeros((size - n,) + a.shape[1:], a.dtype)
+        rays = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, fill(a)]), cam)
+        first, carry = 0, (jnp.zeros((n, 3), dtype), rays, jnp.int32(n))
+    radiance = lax.fori_loop(first, max_depth, body, carry)[0]
     finite = jnp.all(jnp.isfinite(radiance), axis=-1)
     return jnp.where(finite[:, None], radiance, 0.0), ~finite
