@@ -1,20 +1,16 @@
 """Mitsuba 3 (llvm_ad_rgb) as the peer column of the traversal benchmark: scene from arrays,
 build time, timed ``scene.ray_intersect`` / ``scene.ray_test``."""
 
-import os
 import time
 
 import numpy as np
 
-os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
-
 
 def load():
     import drjit as dr
-    import mitsuba as mi
+    from _peers import import_mitsuba
 
-    mi.set_variant("llvm_ad_rgb")
-    return mi, dr
+    return import_mitsuba("llvm_ad_rgb"), dr
 
 
 def build_scene(vertices: np.ndarray, faces: np.ndarray):

@@ -1,23 +1,19 @@
 """Peer renderers for benchmarks. Mitsuba 3's LLVM backend needs LLVM 17+ (LLVM 14-16 crash it);
-on Debian that is ``libllvm19``, found through ``DRJIT_LIBLLVM_PATH``."""
+on Debian that is ``libllvm19``, found through ``DRJIT_LIBLLVM_PATH``
+(``jaxray.experiment.llvm_library``)."""
 
 from __future__ import annotations
 
-import glob
-import os
+from jaxray._errors import ConfigError
+from jaxray.experiment import import_mitsuba as _import_mitsuba
 
 
 def import_mitsuba(variant: str = "llvm_ad_rgb"):
-    if "DRJIT_LIBLLVM_PATH" not in os.environ:
-        found = sorted(glob.glob("/usr/lib/*/libLLVM-19.so*") + glob.glob("/usr/lib/llvm-19/lib/libLLVM*.so*"))
-        if found:
-            os.environ["DRJIT_LIBLLVM_PATH"] = found[0]
+    """Mitsuba with ``variant`` set, or exit with the reason (not installed, no LLVM 17+)."""
     try:
-        import mitsuba as mi
-    except ImportError as e:
-        raise SystemExit(f"mitsuba is not installed ({e}); pip install -e '.[peers]'") from None
-    mi.set_variant(variant)
-    return mi
+        return _import_mitsuba(variant)
+    except ConfigError as e:
+        raise SystemExit(f"{e}; pip install -e '.[peers]' (and Debian's libllvm19)") from None
 
 
 def embree_scene(vertices, faces):

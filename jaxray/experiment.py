@@ -91,8 +91,36 @@ def flip_available() -> bool:
     return importlib.util.find_spec("flip_evaluator") is not None
 
 
-def mitsuba_available() -> bool:
-    return importlib.util.find_spec("mitsuba") is not None
+def llvm_library() -> str | None:
+    """A shared LLVM library Mitsuba's LLVM variants can use: ``DRJIT_LIBLLVM_PATH`` when set,
+    else the newest LLVM 17+ in the usual Debian/Ubuntu places (Dr.Jit's own default,
+    ``libLLVM.so``, may be an older LLVM: 14-16 abort the process inside the first render)."""
+    import glob
+
+    if os.environ.get("DRJIT_LIBLLVM_PATH"):
+        return os.environ["DRJIT_LIBLLVM_PATH"]
+    for version in range(25, 16, -1):
+        found = sorted(glob.glob(f"/usr/lib/*/libLLVM-{version}.so*")
+                       + glob.glob(f"/usr/lib/*/libLLVM.so.{version}*")
+                       + glob.glob(f"/usr/lib/llvm-{version}/lib/libLLVM*.so*"))  # fmt: skip
+        if found:
+            return found[0]
+    return None
+
+
+def mitsuba_missing(variant: str | None = None) -> str | None:
+    """Why Mitsuba cannot render with ``variant`` (default ``MITSUBA_DEFAULT_VARIANT``) here, or
+    None when it can (checked without importing it)."""
+    if importlib.util.find_spec("mitsuba") is None:
+        return "mitsuba is not importable"
+    if (variant or MITSUBA_DEFAULT_VARIANT).startswith("llvm") and llvm_library() is None:
+        return ("Mitsuba's LLVM variants need LLVM 17 or newer and none was found (Debian: "
+                "libllvm19; or set DRJIT_LIBLLVM_PATH)")
+    return None
+
+
+def mitsuba_available(variant: str | None = None) -> bool:
+    return mitsuba_missing(variant) is None
 
 
 # ----------------------------------------------------------------------------------- scene + plan
@@ -220,8 +248,10 @@ def plan(cfg: ExperimentConfig, scene, reference_key: str) -> tuple[list[Run], l
     used_param_axes: set[str] = set()
     for m in methods:
         if m.renderer == "mitsuba":
-            if not mitsuba_available():
-                skipped.append({"method": m.name, "reason": "mitsuba is not importable"})
+            variant = dict(m.params).get("variant")
+            if not mitsuba_available(variant):
+                reason = mitsuba_missing(variant) or "mitsuba is not importable"
+                skipped.append({"method": m.name, "reason": reason})
                 continue
             missing = mitsuba_unsupported(scene, dict(m.params).get("variant"))
             if missing:
@@ -504,14 +534,13 @@ def _render_jaxray(run: Run, scene, rec: _Recorder, progress: bool, checkpoint_e
 
 def import_mitsuba(variant: str):
     """Mitsuba 3 with ``variant`` set. Its LLVM backend needs LLVM 17+ (14-16 crash it): on
-    Debian ``libllvm19``, found through ``DRJIT_LIBLLVM_PATH`` when that is unset."""
-    import glob
-
-    if "DRJIT_LIBLLVM_PATH" not in os.environ and variant.startswith("llvm"):
-        found = sorted(glob.glob("/usr/lib/*/libLLVM-19.so*")
-                       + glob.glob("/usr/lib/llvm-19/lib/libLLVM*.so*"))  # fmt: skip
-        if found:
-            os.environ["DRJIT_LIBLLVM_PATH"] = found[0]
+    Debian ``libllvm19``, passed to Dr.Jit through ``DRJIT_LIBLLVM_PATH`` (:func:`llvm_library`);
+    without one, a :class:`ConfigError` instead of the crash."""
+    missing = mitsuba_missing(variant)
+    if missing:
+        raise ConfigError(f"mitsuba variant {variant!r} is not available here: {missing}")
+    if variant.startswith("llvm"):
+        os.environ["DRJIT_LIBLLVM_PATH"] = llvm_library()
     import mitsuba as mi
 
     try:

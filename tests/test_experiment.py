@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from jaxray import metrics
-from jaxray._errors import JaxrayError
+from jaxray._errors import ConfigError, JaxrayError
 from jaxray.cli import main
 from jaxray.config import load_experiment
 from jaxray.data import has_data
@@ -163,12 +163,37 @@ def test_every_registered_integrator_expands(tmp_path):
 def test_mitsuba_method_is_skipped_when_not_importable(tmp_path, monkeypatch):
     import jaxray.experiment as ex
 
-    monkeypatch.setattr(ex, "mitsuba_available", lambda: False)
+    monkeypatch.setattr(ex, "mitsuba_available", lambda variant=None: False)
     text = BASE + "methods:\n  - {name: a}\n  - {name: mi, renderer: mitsuba}\n"
     cfg = load_experiment(_write(tmp_path, text))
     runs, skipped = ex.plan(cfg, load_base_scene(cfg), "ref")
     assert [r.method for r in runs] == ["a"]
     assert skipped == [{"method": "mi", "reason": "mitsuba is not importable"}]
+
+
+@pytest.mark.skipif(not mitsuba_available("scalar_rgb"), reason="needs the mitsuba package")
+def test_mitsuba_llvm_without_llvm_17_is_skipped_not_crashed(tmp_path, monkeypatch):
+    """Dr.Jit aborts the whole process on LLVM 14-16: without an LLVM 17+ library the LLVM
+    variants are reported missing (the experiment skips them, import_mitsuba raises a clear
+    error) instead of being loaded; the scalar variants need no LLVM."""
+    import glob
+
+    import jaxray.experiment as ex
+
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
+    monkeypatch.setattr(glob, "glob", lambda pattern: [])
+    assert ex.llvm_library() is None
+    assert "LLVM 17 or newer" in ex.mitsuba_missing("llvm_ad_rgb")
+    assert ex.mitsuba_missing("scalar_rgb") is None
+    with pytest.raises(ConfigError, match="libllvm19"):
+        ex.import_mitsuba("llvm_ad_rgb")
+    text = BASE + "methods:\n  - {name: a}\n  - {name: mi, renderer: mitsuba}\n"
+    cfg = load_experiment(_write(tmp_path, text))
+    runs, skipped = ex.plan(cfg, load_base_scene(cfg), "ref")
+    assert [r.method for r in runs] == ["a"]
+    assert [s["method"] for s in skipped] == ["mi"] and "LLVM 17" in skipped[0]["reason"]
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/some/libLLVM.so")
+    assert ex.mitsuba_missing("llvm_ad_rgb") is None
 
 
 @pytest.mark.parametrize("shape", [(7, 9, 3), (16, 16, 3), (61, 40, 3)])
