@@ -44,7 +44,7 @@ import numpy as np
 
 from ._errors import SceneError
 from ._sharding import map_batch
-from .render import make_integrator
+from .render import _compiled, make_integrator
 from .scene.arrays import SceneArrays, scene_arrays
 from .scene.description import Scene
 
@@ -84,6 +84,12 @@ def _pass_fn(integrator, spp_pass: int, num_devices):
         return rad.sum(axis=1), y.sum(axis=1), (y * y).sum(axis=1), jnp.sum(bad)
 
     return jax.jit(one_pass)
+
+
+def _build_adaptive_pass(integrator, arrays, spp_pass: int, num_devices):
+    """``_pass_fn`` in the form ``render._compiled`` caches: repeated adaptive renders of one
+    scene and settings share the compiled program."""
+    return _pass_fn(integrator, spp_pass, num_devices)
 
 
 def _tile_pixels(x0, y0, size, w, h):
@@ -167,7 +173,6 @@ def render_adaptive(
         for y in range(0, h, max_tile)
         for x in range(0, w, max_tile)
     ]
-    step = _pass_fn(integ, spp_pass, num_devices)
     step_c, compile_s, render_s = None, 0.0, 0.0
     chunk = min(n_pix, max(64, -(-n_pix // 8)) if chunk_pixels is None else chunk_pixels)
     base_key = jax.random.key(seed)
@@ -187,9 +192,10 @@ def render_adaptive(
         valid = np.arange(n_chunks * chunk) < n
         if step_c is None:
             t0 = time.perf_counter()
-            step_c = step.lower(
-                arrays, base_key, jnp.asarray(padded[:chunk]), jnp.asarray(valid[:chunk])
-            ).compile()
+            step_c, _ = _compiled(
+                _build_adaptive_pass, integ, arrays, spp_pass, num_devices,
+                (base_key, jnp.asarray(padded[:chunk]), jnp.asarray(valid[:chunk])), (),
+            )
             compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         key = jax.random.fold_in(base_key, i)

@@ -193,7 +193,7 @@ def clear_compile_cache() -> None:
 
 def _compiled(build, integ, arrays, spp_pass, num_devices, args, carry):
     """(``build(...)`` compiled for ``args``, whether it came from the cache)."""
-    leaves, treedef = jax.tree_util.tree_flatten((arrays, carry))
+    leaves, treedef = jax.tree_util.tree_flatten((arrays, args, carry))
     try:
         cache_key = (build.__name__, integ, treedef,
                      tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves), spp_pass,
