@@ -427,40 +427,45 @@ def caustic_section(data) -> str:
     ])
 
 
-def cone_fit_section(radii, timing) -> str:
+def _radii_table(radii) -> list[str]:
+    rows = []
+    for r in radii["radii"]:
+        b = r["best_heuristic"]
+        row = {"photons": r["photons"], "best heuristic": f"{b['family']} {b['setting']}",
+               "heuristic MSE": b["mse"]}
+        for name, f in r["fits"].items():
+            row[f"{name} / best"] = f["vs_best_heuristic"]
+        oracle = r["oracle_pixel_radius"]
+        best_oracle = min(v for k, v in oracle.items() if k != "radii")
+        row["per-pixel oracle / best"] = best_oracle / b["mse"]
+        rows.append(row)
+    a = radii["args"]
+    return [
+        f"{a['size']}² views: fits on {a['train_views']} views x {a['fit_keys']} photon sets, "
+        f"evaluated on held-out views x {a['eval_keys']} fresh photon sets; every heuristic "
+        "at its best setting chosen on the evaluation set itself (favouring the heuristics). "
+        "`_corrected`: the boundary-corrected estimator (kernel mass on the surface, "
+        f"{a.get('support_directions', 0)} tangent directions), applied to the heuristics "
+        "too; the per-pixel oracle picks every pixel's best radius (the best of the box and "
+        "Gaussian kernels, plain or corrected), a bound on any radius model.",
+        "",
+        _table(rows, [(k, k) for k in rows[0]]),
+        "",
+    ]
+
+
+def cone_fit_section(radii, timing, radii_32=None) -> str:
     out = [
         "## Cone estimator: fitted radius vs the best heuristic on held-out views",
         "",
         "Command: `python experiments/cone_fit.py --parts radii ...` (arguments in the JSON) and "
         "`python experiments/cone_fit.py --parts timing --timing-k 256` (results/cone_fit_radii.json, "
-        "results/cone_fit_timing.json)",
+        "results/cone_fit_radii_32.json, results/cone_fit_timing.json)",
         "",
     ]
-    if radii is not None:
-        rows = []
-        for r in radii["radii"]:
-            b = r["best_heuristic"]
-            row = {"photons": r["photons"], "best heuristic": f"{b['family']} {b['setting']}",
-                   "heuristic MSE": b["mse"]}
-            for name, f in r["fits"].items():
-                row[f"{name} / best"] = f["vs_best_heuristic"]
-            oracle = r["oracle_pixel_radius"]
-            best_oracle = min(v for k, v in oracle.items() if k != "radii")
-            row["per-pixel oracle / best"] = best_oracle / b["mse"]
-            rows.append(row)
-        a = radii["args"]
-        out += [
-            f"{a['size']}² views: fits on {a['train_views']} views x {a['fit_keys']} photon sets, "
-            f"evaluated on held-out views x {a['eval_keys']} fresh photon sets; every heuristic "
-            "at its best setting chosen on the evaluation set itself (favouring the heuristics). "
-            "`_corrected`: the boundary-corrected estimator (kernel mass on the surface, "
-            f"{a.get('support_directions', 0)} tangent directions), applied to the heuristics "
-            "too; the per-pixel oracle picks every pixel's best radius (the best of the box and "
-            "Gaussian kernels, plain or corrected), a bound on any radius model.",
-            "",
-            _table(rows, [(k, k) for k in rows[0]]),
-            "",
-        ]
+    for r in (radii, radii_32):
+        if r is not None:
+            out += _radii_table(r)
     if timing is not None:
         t = timing["timing"]
         g = t["gradient_memory"]
@@ -515,8 +520,9 @@ def main(argv=None) -> int:
         if data is not None:
             parts += ["", section(data)]
     radii, timing = _load("cone_fit_radii.json"), _load("cone_fit_timing.json")
+    radii_32 = _load("cone_fit_radii_32.json")
     if radii is not None or timing is not None:
-        parts += ["", cone_fit_section(radii, timing)]
+        parts += ["", cone_fit_section(radii, timing, radii_32)]
     from jaxray.io import atomic_path
 
     with atomic_path(ROOT / "BENCHMARKS.md") as tmp:
