@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from _machine import cpu_info
 
 import jaxray
 from jaxray.io import write_json
@@ -74,6 +75,7 @@ def main(argv=None) -> int:
         "resolution": args.res,
         "spp": args.spp,
         "rows": rows,
+        "machine": cpu_info(),
         "compile_ratio": b["compile_s"] / a["compile_s"],
         "speedup_of_skipping": a["samples_per_s"] / b["samples_per_s"],
         "relmse_between_images": relmse(images["every kind"], images["scene kinds only"]),

@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import cpu_info
 from _noise import (
     jaxray_pass_images,
     mitsuba_pass_images,
@@ -196,7 +197,7 @@ def main(argv=None) -> int:
         "passes_per_render": PASSES,
         "seed_offset": args.seed_offset,
         "rows": rows,
-        "machine": {"cpu_count": os.cpu_count(), "load_avg": list(os.getloadavg())},
+        "machine": {**cpu_info(), "load_avg": list(os.getloadavg())},
     })
     return 0
 

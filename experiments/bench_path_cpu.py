@@ -30,6 +30,7 @@ if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
 
 import jax
+from _machine import cpu_info
 from _peers import import_mitsuba
 from bench_materials import MATERIALS
 
@@ -115,7 +116,7 @@ def main(argv=None) -> int:
               f"{compile_cpu_s:.1f} s CPU), mitsuba "
               f"{m_us:.3f} us/sample, ratio jaxray/mitsuba speed {m_us / j_us:.3f}", flush=True)
         rows.append(row)
-    write_json(args.out, {"rows": rows, "jax": jax.__version__, "mitsuba": mi.__version__,
+    write_json(args.out, {"rows": rows, "machine": cpu_info(), "jax": jax.__version__, "mitsuba": mi.__version__,
                           "timing": "process CPU time, best of reps, one thread"})
     return 0
 

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _machine import cpu_info
 from _peers import import_mitsuba
 
 import jaxray
@@ -141,7 +141,7 @@ def main(argv=None) -> int:
             "resolution": args.res,
             "max_depth": args.max_depth,
             "reference": {"renderer": "mitsuba llvm_ad_rgb", "spp": args.ref_spp},
-            "machine": {"cpu_count": os.cpu_count()},
+            "machine": cpu_info(),
             "versions": {"jaxray": jaxray.__version__, "mitsuba": mi.__version__},
             "jaxray_devices": len(__import__("jax").devices()),
             "rows": rows,

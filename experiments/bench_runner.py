@@ -25,6 +25,8 @@ import textwrap
 import time
 from pathlib import Path
 
+from _machine import cpu_info
+
 ROOT = Path(__file__).resolve().parents[1]
 
 CONFIG = """\
@@ -104,7 +106,7 @@ def main(argv=None) -> int:
         "worker_cpu_s": (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime),
         "runs": runs,
         "machine": {
-            "cpu_count": os.cpu_count(),
+            **cpu_info(),
             "load_avg_1_5_15_before": list(load_before),
             "load_avg_1_5_15_after": list(os.getloadavg()),
         },

@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import cpu_info
+
 ROOT = Path(__file__).resolve().parents[1]
 
 WORKER = """
@@ -139,7 +141,7 @@ def main(argv=None) -> int:
         "image_max_abs_diff": diff,
         "image_max": scale,
         "trials": trials,
-        "machine": {"cpu_count": os.cpu_count(), "load_avg_1_5_15": list(os.getloadavg())},
+        "machine": {**cpu_info(), "load_avg_1_5_15": list(os.getloadavg())},
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     path = write_json(args.out / "bench_sharding.json", result)

@@ -26,6 +26,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 import jax
 import jax.numpy as jnp
 import trimesh
+from _machine import cpu_info
 
 import jaxray  # noqa: F401  (sets up host devices before JAX initialises)
 from jaxray.accel import build_accel, intersect_sharded, occluded_sharded
@@ -71,7 +72,7 @@ def main(argv=None):
     res = {
         "mesh": {"path": str(path), "n_triangles": len(F)},
         "machine": {
-            "cpu_count": os.cpu_count(),
+            **cpu_info(),
             "jax_devices": [str(d) for d in jax.devices()],
             "jax": jax.__version__,
             "platform": platform.platform(),

@@ -36,6 +36,7 @@ os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-1
 import jax
 import jax.numpy as jnp
 import trimesh
+from _machine import cpu_info
 
 import jaxray  # noqa: F401  (sets up host devices before JAX initialises)
 from jaxray.accel import (
@@ -137,7 +138,7 @@ def main(argv=None):
     res = {
         "mesh": {"path": str(path), "n_triangles": len(F), "n_vertices": len(V)},
         "machine": {
-            "cpu_count": os.cpu_count(),
+            **cpu_info(),
             "jax_devices": [str(d) for d in jax.devices()],
             "jax": jax.__version__,
             "platform": platform.platform(),

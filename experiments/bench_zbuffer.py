@@ -20,6 +20,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _machine import cpu_info
 
 import jaxray
 from jaxray.accel import intersect
@@ -91,7 +92,7 @@ def main(argv=None) -> int:
             print(f"{name}: skipped (needs the data folder, JAXRAY_DATA)")
             continue
         rows.append(bench(name, args.res, args.block, args.repeat))
-    write_json(args.out, {"rows": rows, "devices": [str(d) for d in jax.devices()],
+    write_json(args.out, {"rows": rows, "machine": cpu_info(), "devices": [str(d) for d in jax.devices()],
                           "jax": jax.__version__})
     print(f"wrote {args.out}")
     return 0

@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import cpu_info
 
 import jaxray
 from jaxray._errors import ConfigError
@@ -406,7 +407,7 @@ def run(cfg: dict, out: Path, cache: Path) -> dict:
         "machine": {
             "load_avg_before": load_before,
             "load_avg_after": os.getloadavg(),
-            "cpus": os.cpu_count(),
+            **cpu_info(),
             "affinity": sorted(os.sched_getaffinity(0)),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
         },

@@ -59,6 +59,17 @@ def _table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
     return "\n".join([head, rule, *body])
 
 
+def _host(data) -> str | None:
+    """The CPU a result was measured on (recorded since session 7; ratios to Mitsuba depend on the
+    vector ISA: its LLVM backend gains far more from AVX-512 than XLA's CPU code does)."""
+    m = data.get("machine") if isinstance(data, dict) else None
+    if not isinstance(m, dict) or "cpu_model" not in m:
+        return None
+    isa = m["cpu_isa"]
+    wide = "AVX-512" if "avx512f" in isa else "no AVX-512"
+    return f"Host: {m['cpu_model']}, {m['cpu_count']} cores, {', '.join(isa).upper() or 'no AVX2'} ({wide})."
+
+
 def traversal_section(data) -> str:
     m = data["machine"]
     out = [
@@ -518,7 +529,8 @@ def main(argv=None) -> int:
     for name, section in SECTIONS:
         data = _load(name)
         if data is not None:
-            parts += ["", section(data)]
+            host = _host(data)
+            parts += ["", section(data)] + (["", host] if host else [])
     radii, timing = _load("cone_fit_radii.json"), _load("cone_fit_timing.json")
     radii_32 = _load("cone_fit_radii_32.json")
     if radii is not None or timing is not None:

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from _machine import cpu_info
 
 import jaxray
 from jaxray._errors import ConfigError
@@ -381,7 +382,7 @@ def main(argv=None) -> int:
         result["throughput"] = throughput(cfg)
     import os
 
-    result["machine"] = {"load_avg": os.getloadavg(), "cpus": os.cpu_count()}
+    result["machine"] = {"load_avg": os.getloadavg(), **cpu_info()}
     write_json(out / "photons.json", result)
     plots(out, result)
     print(f"wrote {out / 'photons.json'}")

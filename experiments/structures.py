@@ -69,6 +69,7 @@ import jax
 import jax.numpy as jnp
 import yaml
 from _common import benchmark_rays
+from _machine import cpu_info
 
 import jaxray  # noqa: F401  (sets up host devices before JAX initialises)
 from jaxray._errors import ConfigError
@@ -868,7 +869,7 @@ def main(argv=None):
         del mesh["V"], mesh["F"]  # the next (bigger) mesh's cells run without this one
     mark_agreement(rows)
     machine = {
-        "cpu_count": os.cpu_count(),
+        **cpu_info(),
         "jax": jax.__version__,
         "jax_devices": [str(d) for d in jax.devices()],
         "platform": platform.platform(),
