@@ -164,41 +164,54 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
         )
         return emitted, b * direct, so, sd, nee, refl, refr
 
-    def generation(rays: _Rays, count, level, coherent: bool):
-        """Trace one generation (live rays first, ``count`` of them; None: all live): (radiance
-        per ray (C, 3), children: reflected then refracted (2C,))."""
+    def generation(rays: _Rays, count, level, coherent: bool, spare: _Rays | None = None):
+        """Trace one generation of C rays (live rays first, ``count`` of them; None: any order):
+        (radiance per ray (C, 3), the live children compacted to the front of a generation of
+        ``size`` rays, how many). With ``count``, blocks of live rays are shaded and their
+        children appended to ``spare`` (``size`` + 2 blocks long, contents ignored) in place."""
         m = rays.o.shape[0]
         hits = intersect(scene.accel, rays.o, rays.d, rays.tmax, active=rays.active,
                          coherent=coherent)
         if count is None:
-            out = shade(rays, hits, level)
+            emitted, direct, so, sd, nee, refl, refr = shade(rays, hits, level)
+            kids, filled = compact(join(refl, refr), size)
         else:
-            B = min(m, SHADE_BLOCK)  # divides m (``size`` below)
             piece = lambda i: lambda a: lax.dynamic_slice_in_dim(a, i * B, B)
-            out = jax.eval_shape(shade, jax.tree_util.tree_map(piece(0), rays),
-                                 jax.tree_util.tree_map(piece(0), hits), level)
-            out = jax.tree_util.tree_map(lambda x: jnp.zeros((m,) + x.shape[1:], x.dtype), out)
+            part = jax.eval_shape(shade, jax.tree_util.tree_map(piece(0), rays),
+                                  jax.tree_util.tree_map(piece(0), hits), level)
+            out = jax.tree_util.tree_map(lambda x: jnp.zeros((m,) + x.shape[1:], x.dtype),
+                                         part[:5])
 
-            def block(i, out):
-                def run(out):
-                    part = shade(jax.tree_util.tree_map(piece(i), rays),
-                                 jax.tree_util.tree_map(piece(i), hits), level)
-                    return jax.tree_util.tree_map(
-                        lambda a, x: lax.dynamic_update_slice_in_dim(a, x, i * B, 0), out, part)
+            def block(i, carry):
+                def run(carry):
+                    out, kids, filled = carry
+                    *lit, refl, refr = shade(jax.tree_util.tree_map(piece(i), rays),
+                                             jax.tree_util.tree_map(piece(i), hits), level)
+                    out = jax.tree_util.tree_map(
+                        lambda a, x: lax.dynamic_update_slice_in_dim(a, x, i * B, 0), out, tuple(lit))
+                    # the block's live children, packed, go right after those of earlier blocks
+                    # (the buffer has 2B slots of slack, so the write is never clamped)
+                    packed, live = compact(join(refl, refr), 2 * B)
+                    kids = jax.tree_util.tree_map(
+                        lambda a, x: lax.dynamic_update_slice_in_dim(a, x, filled, 0), kids, packed)
+                    return out, kids, filled + live
 
-                return lax.cond(i * B < count, run, lambda out: out, out)
+                return lax.cond(i * B < count, run, lambda carry: carry, carry)
 
-            out = lax.fori_loop(0, m // B, block, out)
-        emitted, direct, so, sd, nee, refl, refr = out
+            out, kids, filled = lax.fori_loop(0, m // B, block, (out, spare, jnp.int32(0)))
+            emitted, direct, so, sd, nee = out
+            kids = kids._replace(active=jnp.arange(kids.active.shape[0]) < filled)
         blocked = occluded(
             scene.accel, so, sd, jnp.full((m,), 1.0 - SHADOW_EPSILON, dtype), active=nee
         )
         radiance = emitted + jnp.where((nee & ~blocked)[:, None], direct, 0.0)
-        return radiance, jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), refl, refr)
+        return radiance, kids, filled
+
+    join = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.concatenate([x, y]), a, b)
 
     def compact(kids: _Rays, size: int):
-        """The live children at the front of a generation of ``size`` rays (their order kept),
-        and how many there are."""
+        """The live rays of ``kids`` at the front of a generation of ``size`` rays (their order
+        kept), and how many there are."""
         pos = jnp.where(kids.active, jnp.cumsum(kids.active, dtype=jnp.int32) - 1, size)
         put = lambda a: jnp.zeros((size,) + a.shape[1:], a.dtype).at[pos].set(a, mode="drop")
         return jax.tree_util.tree_map(put, kids), jnp.sum(kids.active, dtype=jnp.int32)
@@ -207,29 +220,35 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
     # sample, rounded up to whole shading blocks; only live rays are traversed and shaded), so
     # compile time does not grow with max_depth: the unrolled levels compiled two traversals
     # each. Measured (CPU time, same session): the glass slab test's scene at max_depth 5,
-    # compile and render 25.7 -> 8.5 s; compile and first pass of materials-box at 256^2 x 4 spp, max_depth 5: 64 -> 33 s, a further pass
-    # 3.6 -> 4.4 s (the per-level work over the whole buffer: compaction, traversal set-up).
+    # compile and render 25.7 -> 8.5 s; compile and first pass of materials-box at 256^2 x 4 spp,
+    # max_depth 5: 64 -> 33 s. Children are appended block by block to a second buffer (the two
+    # swap every level), so a level's work over the whole buffer is the traversal's set-up, the
+    # shadow rays' and the zeroed direct-light outputs, not a compaction of 2x the buffer.
     # Camera rays go first on their own where the accel has a packet traversal for them (the
     # BVH: ~2x the rays/s of single rays).
     size = n << (max_depth - 1)
-    size = -(-size // min(size, SHADE_BLOCK)) * min(size, SHADE_BLOCK)
+    B = min(size, SHADE_BLOCK)  # shading block; the buffers hold size + 2B rays, B divides both
+    size = -(-size // B) * B
     cam = _Rays(o, d, tmax, jnp.ones((n, 3), dtype), jnp.arange(n, dtype=jnp.int32),
                 jnp.ones((n,), jnp.int32), jnp.ones((n,), bool))
     packets = type(scene.accel).intersect_coherent is not AbstractAccel.intersect_coherent
+    grow = lambda a, k: jnp.concatenate([a, jnp.zeros((k,) + a.shape[1:], a.dtype)])
 
     def body(level, carry):
-        radiance, rays, count = carry
-        contrib, kids = generation(rays, count, level, coherent=False)
+        radiance, rays, count, spare = carry
+        contrib, kids, filled = generation(rays, count, level, coherent=False, spare=spare)
         radiance = radiance.at[rays.owner].add(jnp.where(rays.active[:, None], contrib, 0.0))
-        return (radiance, *compact(kids, size))
+        return radiance, kids, filled, rays
 
+    blank = jax.tree_util.tree_map(lambda a: jnp.zeros((size + 2 * B,) + a.shape[1:], a.dtype),
+                                   cam)
     if packets:
-        radiance, kids = generation(cam, None, 0, coherent=True)
-        first, carry = 1, (radiance, *compact(kids, size))
+        radiance, kids, filled = generation(cam, None, 0, coherent=True)
+        first = 1
+        carry = (radiance, jax.tree_util.tree_map(lambda a: grow(a, 2 * B), kids), filled, blank)
     else:
-        fill = lambda a: jnp.zeros((size - n,) + a.shape[1:], a.dtype)
-        rays = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, fill(a)]), cam)
-        first, carry = 0, (jnp.zeros((n, 3), dtype), rays, jnp.int32(n))
+        rays = jax.tree_util.tree_map(lambda a: grow(a, size + 2 * B - n), cam)
+        first, carry = 0, (jnp.zeros((n, 3), dtype), rays, jnp.int32(n), blank)
     radiance = lax.fori_loop(first, max_depth, body, carry)[0]
     finite = jnp.all(jnp.isfinite(radiance), axis=-1)
     return jnp.where(finite[:, None], radiance, 0.0), ~finite
