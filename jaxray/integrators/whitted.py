@@ -15,9 +15,10 @@ surfaces end their branch.
 ``max_depth`` (static) counts ray generations as the path tracer counts segments: 1 sees
 emitters only, 2 adds direct light at the first hit, each further level one more specular
 bounce. The tree is traced breadth-first with static shapes: level ``k`` has ``2**k`` ray slots
-per camera sample, its live rays compacted to the front of a buffer of ``2**(max_depth - 1)``
-slots per sample that every level after the camera rays reuses in one loop (inactive slots cost
-no traversal), so ``max_depth`` is limited to 12.
+per camera sample, its live rays compacted to the front of one of two buffers of
+``2**(max_depth - 1)`` slots per sample, which every level after the camera rays reuses in one
+loop (one level reads a buffer, its children fill the other; inactive slots cost no traversal),
+so ``max_depth`` is limited to 12.
 """
 
 from __future__ import annotations
