@@ -10,7 +10,9 @@ fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
    the same step.
 2. **refill**: finished lanes write their result (one row scatter by ray id) and up to ``2K`` of
    them take the next rays from the queue (prefix sum). The queue holds only the active rays
-   (stable O(R) compaction), so inactive rays cost no traversal work.
+   (stable O(R) compaction), so inactive rays cost no traversal work. For closest hits a lane's
+   13 ray fields are one row of a (P, 13) array, written by one scatter here and read by one
+   gather in the leaf phase (``_ray_put``).
 3. **node phase** (``node_steps`` times, default 2): lanes at an inner node gather its 64-byte row
    (both children's boxes + refs), test both boxes; both hit -> go near, push far; one -> go there;
    none -> pop.
@@ -84,15 +86,62 @@ class _Lanes(NamedTuple):
     cur: jax.Array  # (P,) node ref: >=0 inner, <0 leaf, == n_inner done
     sp: jax.Array  # (P,)
     stack: jax.Array  # (P, S)
-    o: tuple  # 3 x (P,)   (components kept apart: elementwise loops vectorise over lanes)
-    inv_d: tuple  # 3 x (P,)
-    k: tuple  # 3 x (P,)
-    s: tuple  # 3 x (P,)
-    tmax: jax.Array  # (P,)
+    # the ray fields set at refill: o (0-2), inv_d (3-5), the frame's axis permutation k as
+    # floats (6-8), its shear s (9-11), tmax (12); see ``_ray_put`` / ``_ray_slots`` for the
+    # two layouts
+    ray: Any
     tbest: jax.Array  # (P,)
     prim: jax.Array  # (P,)  original face id, BIG if none
     row: jax.Array  # (P,) leaf-order triangle row of the best hit
     extra: Any  # pytree of (P, ...) per-lane fields from ``lane_extras`` (``()`` without)
+
+    @property
+    def o(self):  # 3 x (P,)
+        return (_ray_field(self.ray, 0), _ray_field(self.ray, 1), _ray_field(self.ray, 2))
+
+    @property
+    def inv_d(self):  # 3 x (P,)
+        return (_ray_field(self.ray, 3), _ray_field(self.ray, 4), _ray_field(self.ray, 5))
+
+    @property
+    def k(self):  # 3 x (P,) float: 0., 1., 2.
+        return (_ray_field(self.ray, 6), _ray_field(self.ray, 7), _ray_field(self.ray, 8))
+
+    @property
+    def s(self):  # 3 x (P,)
+        return (_ray_field(self.ray, 9), _ray_field(self.ray, 10), _ray_field(self.ray, 11))
+
+    @property
+    def tmax(self):  # (P,)
+        return _ray_field(self.ray, 12)
+
+
+def _ray_field(ray, c: int):
+    return ray[c] if isinstance(ray, tuple) else ray[:, c]
+
+
+def _ray_put(ray, idx, new):
+    """The lanes' ray fields with the (KR, 13) ``new`` rows written at lanes ``idx`` (dropped
+    past the end). Closest hit: ``ray`` is one (P, 13) array, written by ONE row scatter and read
+    by ONE row gather in the leaf phase (a scatter or gather costs per index more than per
+    value). Any hit: 13 (P,) arrays, one scatter each. Measured on the bunny-in-box path's rays
+    (one thread, CPU time, same run, against 13 (P,) arrays for both): closest hit 0.78-0.84x
+    the time per query; for any hit the (P, 13) layout made the leaf's triangle-test fusion ~5x
+    slower (7.5 -> 36 us per leaf phase of 512 slots, profiled) and the queries 1.16-1.26x the
+    time (1.02-1.10x with the slot rows transposed into a fresh buffer), so shadow rays keep
+    the separate fields."""
+    if isinstance(ray, tuple):
+        return tuple(r.at[idx].set(new[:, c], mode="drop") for c, r in enumerate(ray))
+    return ray.at[idx].set(new, mode="drop")
+
+
+def _ray_slots(ray, slot_lane):
+    """The 13 ray fields (K,) of the lanes ``slot_lane``."""
+    g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
+    if isinstance(ray, tuple):
+        return [g(r) for r in ray]
+    rows = g(ray)  # (K, 13): one gather
+    return [rows[:, c] for c in range(13)]
 
 
 class NodeCtx(NamedTuple):
@@ -202,8 +251,8 @@ def traverse(
         rows = start[:, None] + jnp.arange(L)
         blk = tris.at[rows].get(mode="promise_in_bounds")  # (K, L, 10)
         pid = lax.bitcast_convert_type(blk[..., 9], idt)
-        o, k, sv = [g(x) for x in ln.o], [g(x) for x in ln.k], [g(x) for x in ln.s]
-        tmx = g(ln.tmax)
+        ray = _ray_slots(ln.ray, slot_lane)
+        o, k, sv, tmx = ray[0:3], ray[6:9], ray[9:12], ray[12]
         back = jnp.where(live, slot_lane, P)  # scatter index back to lanes
         # The L tests are unrolled as elementwise (K,) chains: XLA:CPU runs reduces over a fused
         # producer as scalar code (measured 6.7x slower than the unrolled form).
@@ -280,18 +329,16 @@ def traverse(
         sl = jax.vmap(slab_ray)(o, d)
         fr = jax.vmap(ray_frame)(o, d)
         put = lambda old, new: old.at[idx].set(new.astype(old.dtype), mode="drop")
-        put3 = lambda old, new: tuple(put(old[c], new[:, c]) for c in range(3))
+        new_ray = jnp.concatenate(
+            [o, sl.inv_d, fr.k.astype(dt), fr.s, tm[:, None]], axis=1
+        )  # (KR, 13)
         extra = ln.extra if lane_extras is None else jax.tree.map(put, ln.extra, lane_extras(o, d))
         ln = _Lanes(
             rid=put(jnp.where(fin, -1, ln.rid), rid_s),
             cur=put(ln.cur, jnp.zeros((KR,), idt)),
             sp=put(ln.sp, jnp.zeros((KR,), jnp.int32)),
             stack=ln.stack,
-            o=put3(ln.o, o),
-            inv_d=put3(ln.inv_d, sl.inv_d),
-            k=put3(ln.k, fr.k),
-            s=put3(ln.s, fr.s),
-            tmax=put(ln.tmax, tm),
+            ray=_ray_put(ln.ray, idx, new_ray),
             tbest=put(ln.tbest, tm),
             prim=put(ln.prim, jnp.full((KR,), BIG, idt)),
             row=ln.row,
@@ -332,16 +379,13 @@ def traverse(
         return jnp.sum(st.lanes.rid >= 0, dtype=jnp.int32)
 
     zf = jnp.zeros((P,), dt)
+    ray0 = jnp.zeros((P, 13), dt).at[:, 3:6].set(1)  # idle lanes: inv_d 1 keeps them finite
     lanes0 = _Lanes(
         rid=jnp.full((P,), -1, jnp.int32),
         cur=jnp.full((P,), DONE, idt),
         sp=jnp.zeros((P,), jnp.int32),
         stack=jnp.zeros((P, S), idt),
-        o=(zf, zf, zf),
-        inv_d=(zf + 1, zf + 1, zf + 1),
-        k=(jnp.zeros((P,), jnp.int32),) * 3,
-        s=(zf, zf, zf),
-        tmax=zf,
+        ray=ray0 if not any_hit else tuple(ray0[:, c] for c in range(13)),
         tbest=zf,
         prim=jnp.full((P,), BIG, idt),
         row=jnp.zeros((P,), idt),
