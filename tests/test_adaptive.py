@@ -64,7 +64,11 @@ def test_stopped_tiles_unbiased_furnace():
     # furnace with Russian roulette from the 2nd bounce: noisy, heavy-tailed, known mean
     scene = sphere_cavity(albedo=0.9, max_depth=10, rr_depth=2, width=24, height=24)
     expected = (1 - 0.9**10) / (1 - 0.9)
-    pilot = render_adaptive(scene, threshold=0.0, spp_max=64, spp_per_pass=32, seed=7)
+    # The pilot runs the adaptive render's compiled chunk program (same spp_per_pass and chunk):
+    # 16 passes of 4 instead of 2 of 32 spp, the same 64 samples per pixel, one compile fewer.
+    pilot = render_adaptive(
+        scene, threshold=0.0, spp_max=64, spp_per_pass=4, seed=7, chunk_pixels=576
+    )
     var_ps = np.full(pilot.spp.shape, np.mean(pilot.variance * pilot.spp))  # pooled: one value
     res = render_adaptive(
         scene,
