@@ -138,12 +138,19 @@ def test_bvh_matches_brute_on_mesh(bunny):
 def test_tmax_and_active(bunny):
     V, F, bvh = bunny
     o, d = _rays_at(V, 1000, seed=2)
-    full = _intersect(bvh, o, d)
+    n = len(o)
+    # Per-ray tmax and active mask in every call but the scalar one: one compiled traversal for
+    # the unlimited, tmax-limited, masked and empty cases (tmax inf and every ray active is the
+    # plain query; the no-argument form is test_bvh_matches_brute_on_mesh's). As separate
+    # argument structures they compiled three closest-hit traversals: 28.9 -> 16.3 CPU-s.
+    inf, every = np.full(n, np.inf, np.float32), np.ones(n, bool)
+    full = _intersect(bvh, o, d, inf, every)
+    _check_closest(V, F, full, intersect_brute(V, F, o, d), o, d)
     ft = np.asarray(full.t)
     # per-ray tmax just above / below the hit: a hit iff t < tmax (strict)
     tmax = np.where(np.arange(len(ft)) % 2 == 0, ft * 1.001, ft * 0.999)
     tmax = np.where(np.isfinite(tmax), tmax, 10.0).astype(np.float32)
-    h = _intersect(bvh, o, d, tmax)
+    h = _intersect(bvh, o, d, tmax, every)
     b = intersect_brute(V, F, o, d, tmax)
     _check_closest(V, F, h, b, o, d)
     hit = np.isfinite(ft)
@@ -153,7 +160,7 @@ def test_tmax_and_active(bunny):
     _check_closest(V, F, h2, intersect_brute(V, F, o, d, 0.5), o, d)
     # active mask: inactive rays miss, the others are unchanged
     active = np.random.default_rng(3).random(len(o)) < 0.4
-    ha = _intersect(bvh, o, d, None, active)
+    ha = _intersect(bvh, o, d, inf, active)
     np.testing.assert_array_equal(np.asarray(ha.prim)[active], np.asarray(full.prim)[active])
     np.testing.assert_array_equal(np.asarray(ha.t)[active], ft[active])
     assert (np.asarray(ha.prim)[~active] == -1).all() and np.isinf(np.asarray(ha.t)[~active]).all()
@@ -161,7 +168,7 @@ def test_tmax_and_active(bunny):
     assert not occ[~active].any()
     np.testing.assert_array_equal(occ[active], hit[active])
     # no active ray at all
-    none = _intersect(bvh, o, d, None, np.zeros(len(o), bool))
+    none = _intersect(bvh, o, d, inf, np.zeros(len(o), bool))
     assert (np.asarray(none.prim) == -1).all()
 
 
