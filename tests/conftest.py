@@ -24,24 +24,32 @@ def _release_compiled_programs():
     gc.collect()
 
 
-#: Modules by measured cost, heaviest first (CPU seconds of one full run; few tests each, mostly
-#: compilation). ``--dist loadfile`` hands whole modules to the workers in collection order: the
-#: heavy ones go first so that no worker starts a long module while the other runs out of work
-#: (longest-processing-time-first). The rest keep their collection order.
+#: Modules by measured cost, heaviest first: every module above ~120 s in one full run (``pytest
+#: -n 2``, 55 min wall on a machine at load 6-8; seconds are per-item wall, setup + call +
+#: teardown, the two workers' sum 6,400 s), test_render / test_adaptive / test_accel at their
+#: CPU-time ratio after their programs were shared. ``--dist loadfile`` hands whole modules to
+#: the workers in collection order: the heavy ones go first so that no worker starts a long
+#: module while the other runs out of work (longest-processing-time-first). In collection order
+#: test_wide_bvh (216 s) came last of all. The rest keep their collection order.
 HEAVY_MODULES = (
-    "test_whitted.py",
-    "test_radiosity.py",
-    "test_sppm.py",
-    "test_experiment.py",
-    "test_adaptive.py",
-    "test_accel.py",
-    "test_accel_spatial.py",
-    "test_raycast.py",
-    "test_hbvh.py",
-    "test_zbuffer.py",
-    "test_photons_render.py",
-    "test_mitsuba_materials.py",
-    "test_checkpoint.py",
+    "test_accel_spatial.py",  # 488 s
+    "test_accel.py",  # 483 s before its tmax/active programs were shared
+    "test_photons.py",  # 388 s
+    "test_hbvh.py",  # 368 s
+    "test_raycast.py",  # 343 s
+    "test_bsdf_properties.py",  # 330 s
+    "test_render.py",  # 601 s before, CPU 0.50x after
+    "test_cones.py",  # 290 s
+    "test_wide_bvh.py",  # 216 s
+    "test_packets.py",  # 214 s
+    "test_rebase.py",  # 194 s (tests/stress)
+    "test_spot_lights.py",  # 177 s
+    "test_path_gradients.py",  # 165 s
+    "test_translation.py",  # 150 s (tests/stress)
+    "test_zbuffer.py",  # 142 s
+    "test_render_materials.py",  # 141 s
+    "test_adaptive.py",  # 160 s before, CPU 0.80x after
+    "test_structures_study.py",  # 120 s
 )
 
 
