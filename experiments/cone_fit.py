@@ -3,14 +3,14 @@
 ``--parts`` picks the studies (default ``radii kernels cache``):
 
 - ``radii``: fitted against heuristic radii across photon counts. The models (global, Abramson
-  adaptive, adaptive with the Gaussian's shape, k-NN-pilot adaptive) are fitted jointly on
-  ``--train-views`` views x ``--fit-keys`` photon sets and evaluated on two held-out views x
-  ``--eval-keys`` fresh photon sets (new camera samples too). Each heuristic (fixed radii with
-  the box and Gaussian kernels, Jensen's k-NN radius, the pilot-density k-NN radius) gets its
-  best setting on that evaluation. Each method's error is split into noise and bias (and into
-  edge and interior pixels), and a per-pixel oracle radius bounds what any radius model can
-  reach. With ``--support-directions`` (default 16) all of it runs with the plain and the
-  boundary-corrected estimator (``_corrected``); the best heuristic is the best of both.
+  adaptive, adaptive with the Gaussian's shape, k-NN-pilot adaptive, curvature, Lepski) are fitted
+  jointly on ``--train-views`` views x ``--fit-keys`` photon sets and evaluated on two held-out
+  views x ``--eval-keys`` fresh photon sets (new camera samples too). Each heuristic (fixed radii
+  with the box and Gaussian kernels, Jensen's k-NN radius, the pilot-density k-NN radius) gets its
+  best setting on that evaluation. Each method's error is split into noise and bias (and into edge
+  and interior pixels), and a per-pixel oracle radius bounds what any radius model can reach. With
+  ``--support-directions`` (default 16) all of it runs with the plain and the boundary-corrected
+  estimator (``_corrected``); the best heuristic is the best of both.
 - ``kernels``: box, cone, Epanechnikov, Gaussian cone, truncated and naively normalised Gaussian at
   equal photon count and radius (the naive one's 47 % underestimate shows).
 - ``cache``: per-frame time of an orbit of views read from one voxel octree cache against a
@@ -44,10 +44,12 @@ import numpy as np
 
 from jaxray.cones.cache import build_cache, cached_view
 from jaxray.cones.estimate import (
+    LEPSKI_STEPS,
     AdaptiveRadius,
     GlobalRadius,
     KNNAdaptiveRadius,
     KNNRadius,
+    LepskiRadius,
     camera_points,
     fixed_radius_estimate,
     problem_image,
@@ -278,6 +280,7 @@ def radius_study(args, out):
                 jnp.log(jnp.asarray([r0], jnp.float32)), jnp.asarray(0.0, jnp.float32), k),
                 False) for k in args.pilot_k]
             fp = _variant(fit_p, corrected)
+            lepski = LepskiRadius.initial(1, steps=args.lepski_steps)
             for name, model, fit_shape in (
                 ("fit_global", model_for("global", 1, r0), False),
                 ("fit_adaptive", model_for("adaptive", 1, r0, 0.0), False),
@@ -285,6 +288,8 @@ def radius_study(args, out):
                 *knn_adaptive,
                 ("fit_curvature", model_for("curvature", 1, r0), False),
                 ("fit_curvature_shape", model_for("curvature", 1, r0), True),
+                ("fit_lepski", lepski, False),
+                ("fit_lepski_shape", lepski, True),
             ):
                 if args.fits and name not in args.fits:
                     continue
@@ -482,6 +487,8 @@ def main(argv=None):
                          "only the uncorrected estimator); both estimators are compared")
     ap.add_argument("--pilot-k", type=int, nargs="*", default=[16, 64],
                     help="k of the fitted k-NN-pilot adaptive radii")
+    ap.add_argument("--lepski-steps", type=int, default=LEPSKI_STEPS,
+                    help="the Lepski model's ladder: radii h 2^(-j/2), j = 0 .. this")
     ap.add_argument("--fits", nargs="*", default=[],
                     help="fit columns to run (e.g. fit_global fit_curvature; default: all)")
     ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")

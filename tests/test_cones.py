@@ -18,15 +18,17 @@ from jaxray.cones.estimate import (
     GlobalRadius,
     KNNAdaptiveRadius,
     KNNRadius,
+    LepskiRadius,
     MapGather,
     PerMapRadius,
     curvature_pilot,
     kernel_sum,
+    lepski_pilot,
     problem_image,
     radius_model,
     support_distances,
 )
-from jaxray.cones.fit import fit_radius, model_for
+from jaxray.cones.fit import fit_radius, model_for, truncated_fraction
 from jaxray.cones.kernels import KERNELS, R_MIN, SUPPORT_MIN, evaluate, support_fraction
 from jaxray.geometry.frame import coordinate_system
 from jaxray.photons.visible import VisiblePoints
@@ -636,3 +638,125 @@ def test_curvature_radius_finite_and_loads_from_params():
     again = radius_model(params, 1)
     np.testing.assert_allclose(problem_image(views[0], again, "gaussian", 4.0),
                                problem_image(views[0], res.model, "gaussian", 4.0), rtol=1e-5)
+
+
+def _step_problem(seed, n=50000, q=256, radius=0.4, k=1024, step=5.0):
+    """Uniform photons on [-2, 2]^2 carrying a piecewise-constant irradiance, 1 for x < 0 and
+    ``step`` beyond (every channel), and queries uniform in [-1, 1]^2: the truth at a query is
+    its side's value."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-2, 2, (n, 2))
+    e = np.where(xy[:, 0] < 0, 1.0, step)
+    qxy = rng.uniform(-1, 1, (q, 2))
+    mp = plane_gather(qxy, xy, np.repeat((e * 16.0 / n)[:, None], 3, 1), radius, k)
+    truth = np.where(qxy[:, 0] < 0, 1.0, step)
+    return ConeProblem(maps=(mp,), base=jnp.zeros((q, 3)), width=q, height=1, spp=1), qxy, truth
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lepski_radius_shrinks_at_a_step_and_beats_best_global_radius(seed):
+    """On a step in irradiance the Lepski model's plain selection (Gamma = 2, ladder h .. h/2.8,
+    no fit) takes smaller radii near the step than far from it, and its MSE is below the best of
+    40 global radii (measured 0.92 and 0.94 of it at seeds 0 and 1; on a similar step field the
+    ladder down to h / 11, J = 7, with its 28 pairwise tests, was 3.6 times the best global
+    radius at Gamma = 2 and 1.05 at Gamma = 4: hence the short ladder here)."""
+    p, qxy, truth = _step_problem(seed)
+
+    def err(m):
+        return float(np.mean((np.asarray(problem_image(p, m, "gaussian", 4.0))[0, :, 0]
+                              - truth) ** 2))
+
+    best = min(err(GlobalRadius(jnp.log(jnp.asarray(r)))) for r in np.geomspace(0.02, 0.4, 40))
+    model = LepskiRadius.initial(1, 2.0, steps=3)
+    assert err(model) < 0.97 * best
+    (r,) = (np.asarray(x) for x in model.radii(p))
+    ax = np.abs(qxy[:, 0])
+    assert np.median(r[(ax > 0.05) & (ax < 0.15)]) < 0.8 * np.median(r[ax > 0.5])
+    w = np.asarray(model.selection(lepski_pilot(p.maps[0], steps=3)[2]))
+    assert np.all(w >= 0) and np.allclose(w.sum(1), 1.0, atol=1e-5)
+
+
+def test_lepski_radius_gradients_match_float64_finite_differences():
+    """d/dtheta of a boundary-corrected image under the Lepski model (its four parameters) by
+    reverse and forward mode equal float64 central differences."""
+    with jax.enable_x64(True):
+        prob = _curvature_problem(np.float64)
+        wts = jnp.asarray(np.random.default_rng(8).normal(size=(3, 4, 3)))
+        theta0 = jnp.asarray([-0.3, np.log(1.5), 0.8, 0.4])
+
+        def f(t):
+            m = LepskiRadius(t[:1], t[1], t[2], t[3], steps=4, tau=0.5)
+            return jnp.sum(problem_image(prob, m, "gaussian", 4.0) * wts)
+
+        g = jax.grad(f)(theta0)
+        jf = jax.jacfwd(f)(theta0)
+        eps = 1e-6
+        fd = np.array([(f(theta0.at[i].add(eps)) - f(theta0.at[i].add(-eps))) / (2 * eps)
+                       for i in range(4)])
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(jf, fd, rtol=1e-6, atol=1e-9)
+        assert np.all(np.abs(fd) > 0)
+
+
+def test_lepski_radius_finite_and_loads_from_params():
+    """Under jax_debug_nans the Lepski model's radii and gradients are finite (empty list,
+    zero-weight photons, overflowing lists, points on an edge, extreme parameters, with and
+    without the boundary correction); a fit improves on the plain selection and its params
+    load back through radius_model to the same image."""
+    prob = _curvature_problem(np.float32)
+    ref = jnp.full((3, 4, 3), 0.5)
+    with jax.debug_nans(True):
+        for p in (prob, prob.uncorrected()):
+            h, E, T, _ = (np.asarray(x) for x in lepski_pilot(p.maps[0], p.support))
+            assert np.all(np.isfinite(E)) and np.all(np.isfinite(T)) and np.all(T >= 0)
+            assert np.all(T[10] == 0) and np.all(T[11] == 0)  # no photons / zero weights
+
+            @jax.jit
+            def grads(m, p=p):
+                return jax.grad(lambda m: jnp.mean((problem_image(p, m, "gaussian", 4.0) - ref)
+                                                   ** 2))(m)
+
+            for t in ((0.0, 0.7, 1.0, 0.0), (60.0, 60.0, 5.0, 5.0), (-60.0, -60.0, -5.0, -5.0)):
+                m = LepskiRadius(*(jnp.asarray(x, jnp.float32) for x in ([t[0]], *t[1:])))
+                (r,) = m.radii(p)
+                assert np.all(np.isfinite(np.asarray(r))) and np.all(np.asarray(r) > 0)
+                if t[0] >= 0:  # nothing rejects a radius where there are no photons: h
+                    assert float(r[10]) == pytest.approx(float(h[10]))
+                for leaf in jax.tree_util.tree_leaves(grads(m)):
+                    assert np.all(np.isfinite(np.asarray(leaf))), t
+    views = _synthetic_views(3)
+    true = _synthetic_views(6, n_photons=20000)
+    refs = [np.asarray(problem_image(v, GlobalRadius(jnp.log(jnp.asarray(0.1))), "gaussian",
+                                     4.0)) for v in true]
+    res = fit_radius(views, refs, model=model_for("lepski", 1, 0.0), max_steps=100)
+    assert res.final_mse < res.initial_mse
+    params = res.params()
+    assert params["model"] == "lepski" and params["steps"] == 7
+    again = radius_model(params, 1)
+    np.testing.assert_allclose(problem_image(views[0], again, "gaussian", 4.0),
+                               problem_image(views[0], res.model, "gaussian", 4.0), rtol=1e-5)
+
+
+def test_truncated_fraction_tolerates_rounding_at_the_kth_neighbour():
+    """A radius capped at the k-th neighbour's distance (r = sqrt(d_k) in float32, which can
+    square to a hair above d_k) truncates nothing; 0.1 % beyond it truncates every overflowing
+    list (here all of them)."""
+    rng = np.random.default_rng(4)
+    q = 200
+    d2 = np.sort(rng.uniform(1e-4, 0.8, (q, 16)).astype(np.float32), axis=1)
+    mp = MapGather(dist2=jnp.asarray(d2), contrib=jnp.ones((q, 16, 3)),
+                   count=jnp.full((q,), 40, jnp.int32), overflow=jnp.ones((q,), bool),
+                   gather_radius=jnp.asarray(1.0, jnp.float32))
+    p = ConeProblem(maps=(mp,), base=jnp.zeros((q, 3)), width=q, height=1, spp=1)
+    r = np.sqrt(d2[:, -1])
+    assert np.any(r.astype(np.float32) ** 2 > d2[:, -1])  # rounding above d_k does happen
+    assert truncated_fraction([p], KNNRadius(16)) == 0.0
+
+    class Scaled(eqx.Module):
+        scale: float
+
+        def radii(self, problem):
+            return tuple(jnp.sqrt(m.dist2[:, -1]) * self.scale for m in problem.maps)
+
+    assert truncated_fraction([p], Scaled(1.001)) == 1.0
+    assert truncated_fraction([p], Scaled(0.999)) == 0.0

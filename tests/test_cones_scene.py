@@ -210,3 +210,30 @@ def test_cone_integrator_renders_with_fitted_curvature_radius(box, tmp_path):
     assert errs["fitted"][0] < errs["heuristic"][0], errs
     assert errs["analytic"][1] == pytest.approx(1.0, abs=0.05), errs
     print(json.dumps(errs))
+
+
+def test_cone_integrator_renders_with_fitted_lepski_radius(box, tmp_path):
+    """``integrator: cone`` with a Lepski model fitted on the training view (``radius_file``, its
+    pilot from the integrator's own k = 96 lists within the fit's gather radius) renders a finite
+    image with a lower MSE than the heuristic radius (same seed: the same photons and camera
+    samples)."""
+    scene = box["views"]["train"]
+    ref = box["refs"]["train"]
+    res = fit_radius([box["probs"]["train"]], [ref], model=model_for("lepski", 1, 0.0),
+                     weights=[box["weights"]["train"]])
+    assert res.final_mse < res.initial_mse
+    fit_file = tmp_path / "fit.json"
+    fit_file.write_text(json.dumps(res.to_json()))
+    m = box["weights"]["train"] > 0
+    errs = {}
+    for name, params in (("heuristic", ()), ("fitted", (("radius_file", str(fit_file)),
+                                                        ("gather_radius", GATHER),
+                                                        ("pilot_k", 96)))):
+        s = scene.replace(integrator=IntegratorSettings(
+            type="cone", max_depth=6, spp_per_pass=2,
+            params=(("num_photons", N_PHOTONS), *params)))
+        out = render(s, spp=4, progress=False)
+        assert np.all(np.isfinite(out.image)) and out.stats["nonfinite_samples"] == 0
+        errs[name] = float(np.mean((out.image - ref)[m] ** 2))
+    assert errs["fitted"] < errs["heuristic"], errs
+    print(json.dumps(errs | {"params": res.params()}))

@@ -609,6 +609,156 @@ class CurvatureRadius(eqx.Module):
                 "pilot_shape": self.pilot_shape}
 
 
+#: Radii of the Lepski model's ladder (``h 2^(-j/2)``, ``j = 0 .. LEPSKI_STEPS``: down to h / 11).
+LEPSKI_STEPS = 7
+
+
+@functools.lru_cache(maxsize=16)
+def _ladder_products(steps: int, shape: float) -> tuple[tuple[float, ...], ...]:
+    """``I_ab = int K_a K_b dA`` for the Gaussian cones of ``shape`` at radii ``2^(-a/2)``,
+    ``2^(-b/2)`` (unit pilot radius; at radius ``h`` they scale with ``1 / h^2``): the variance of
+    a photon estimate's difference between two radii is ``m2 (I_aa + I_bb - 2 I_ab)`` for a
+    Poisson photon process whose squared weights have density ``m2``. Radial Gauss-Legendre
+    quadrature in float64 (host, once per ladder)."""
+    import numpy as np
+
+    rad = 2.0 ** (-0.5 * np.arange(steps + 1))
+    m = 2.0 / shape * (1.0 - math.exp(-0.5 * shape)) - math.exp(-0.5 * shape)
+    x, w = np.polynomial.legendre.leggauss(256)
+    out = np.zeros((steps + 1, steps + 1))
+    for a in range(steps + 1):
+        for b in range(a, steps + 1):
+            lim = rad[b] ** 2  # u = rho^2 up to the smaller disc (dA = pi du)
+            u = (x + 1.0) / 2.0 * lim
+
+            def k(r, u=u):
+                return ((np.exp(-0.5 * shape * u / r**2) - math.exp(-0.5 * shape))
+                        / (math.pi * r**2 * m))
+
+            out[a, b] = out[b, a] = float(np.sum(w / 2.0 * lim * math.pi * k(rad[a]) * k(rad[b])))
+    return tuple(tuple(row) for row in out)
+
+
+def lepski_pilot(
+    mp: MapGather, support: Float[Array, "Q D"] | None = None, *, steps: int = LEPSKI_STEPS,
+    shape: float = 4.0,
+) -> tuple[Float[Array, " Q"], Float[Array, "Q J"], Float[Array, "Q J J"], Float[Array, " Q"]]:
+    """The Lepski model's statistics at each point, from its neighbour list: ``(h, E, T, f)``.
+
+    ``h`` is the pilot radius (as :func:`curvature_pilot`'s: the sums are complete within it);
+    ``E[:, j]`` the estimate (summed over channels, boundary corrected with ``support``) with the
+    Gaussian cone of ``shape`` at the ladder's radius ``r_j = h 2^(-j/2)``; ``T[:, a, b] =
+    (E_a - E_b)^2 / Var(E_a - E_b)``, the squared z-score of the difference between two radii.
+    The variance is a plug-in one, ``m2 (I_aa / f_a + I_bb / f_b - 2 I_ab / max(f_a, f_b))``
+    (:func:`_ladder_products`; ``m2`` the density of the photons' squared weights, estimated at
+    ``h``; ``f`` the kernels' mass on the surface), not the photons' own ``sum (K c)^2``: at the
+    ladder's small radii few or no photons fall, and a zero variance would reject every larger
+    radius there. ``f`` is the mass on the surface at
+    ``h`` (1 without ``support``). Points without photons get ``E = 0`` and ``T = 0`` (every
+    radius passes: the largest is taken). Constants of a fit (no gradient)."""
+    R = mp.gather_radius
+    d_k2 = mp.dist2[:, -1]
+    full = mp.overflow & jnp.isfinite(d_k2)
+    h = jnp.clip(jnp.where(full, jnp.sqrt(jnp.where(full, d_k2, 0.0)), R), R_MIN, R)
+    c = jnp.sum(mp.contrib, axis=-1)  # (Q, k), zero in empty slots
+    s = jnp.asarray(shape, mp.contrib.dtype)
+    K = get_kernel("gaussian")
+    est, frac = [], []
+    for j in range(steps + 1):
+        r = h * 2.0 ** (-0.5 * j)
+        w, _, _ = _weights("gaussian", mp.dist2, r, s)
+        f = jnp.ones_like(h) if support is None else support_fraction(K, support, r, s)
+        est.append(jnp.sum(w * c, axis=-1) / f)
+        frac.append(f)
+        if j == 0:
+            m2 = jnp.sum(w * c * c, axis=-1) / f  # density of c^2 (per unit area)
+    E = jnp.stack(est, axis=1)
+    F = jnp.stack(frac, axis=1)
+    inv_h2 = 1.0 / (h * h)
+    ip = jnp.asarray(_ladder_products(steps, float(shape)), E.dtype)
+    diag = jnp.diagonal(ip)[None, :] / F  # (Q, J)
+    var = m2[:, None, None] * inv_h2[:, None, None] * (
+        diag[:, :, None] + diag[:, None, :]
+        - 2.0 * ip[None] / jnp.maximum(F[:, :, None], F[:, None, :]))
+    # the plug-in can round below the larger-radius variance alone: keep at least that
+    var = jnp.maximum(var, 0.5 * m2[:, None, None] * inv_h2[:, None, None]
+                      * jnp.maximum(diag[:, :, None], diag[:, None, :]))
+    diff2 = (E[:, :, None] - E[:, None, :]) ** 2
+    T = jnp.where(var > 0, diff2 / jnp.where(var > 0, var, 1.0), 0.0)
+    return tuple(lax.stop_gradient(x) for x in (h, E, T, F[:, 0]))
+
+
+class LepskiRadius(eqx.Module):
+    """Lepski's rule / the intersection of confidence intervals (Katkovnik) as a radius model,
+    per map: of the ladder ``r_j = h 2^(-j/2)`` (:func:`lepski_pilot`) take the largest radius
+    whose estimate stays within ``Gamma`` standard deviations of every smaller radius's estimate
+    (the bias is still below the noise there), made smooth so that it can be fitted:
+
+    - radius ``a`` agrees with a smaller ``b`` with weight ``s_ab = sigmoid((log Gamma - log
+      sqrt(T_ab)) / tau)`` (``tau``, static, the softness in log z-score);
+    - ``A_a = prod_{b > a} s_ab`` (agrees with all smaller ones), ``P_a = prod_{a' >= a} A_a'``
+      (it and every smaller radius pass), and ``P_a - P_{a-1}`` (``P_{-1} = 0``) is the weight
+      of ``a`` being the largest passing radius (the weights sum to 1: the smallest always passes);
+    - ``log r_sel`` is the weighted mean of ``log r_j``, and ::
+
+          log r = log h + theta_m + p (log r_sel - log h) + p_f log f
+
+      (``p = 1``, ``theta = p_f = 0``: the selected radius itself), at most ``h``.
+
+    ``log_gamma``, ``theta_m``, ``p`` and ``p_f`` are learnable; the boundary correction
+    corrects the ladder's estimates too (an edge is then no disagreement)."""
+
+    log_radius: Float[Array, " n"]
+    log_gamma: Float[Array, ""]
+    power: Float[Array, ""]
+    edge_power: Float[Array, ""]
+    steps: int = eqx.field(static=True, default=LEPSKI_STEPS)
+    tau: float = eqx.field(static=True, default=0.25)
+    pilot_shape: float = eqx.field(static=True, default=4.0)
+
+    @classmethod
+    def initial(cls, num_maps: int = 1, gamma: float = 2.0,
+                steps: int = LEPSKI_STEPS) -> LepskiRadius:
+        """The plain selection (``theta = p_f = 0``, ``p = 1``) at ``gamma``."""
+        f32 = jnp.float32
+        return cls(jnp.zeros((num_maps,), f32), jnp.asarray(math.log(gamma), f32),
+                   jnp.asarray(1.0, f32), jnp.asarray(0.0, f32), steps=steps)
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        return tuple(self.radius_from_gather(i, mp, problem.support)
+                     for i, mp in enumerate(problem.maps))
+
+    def selection(self, T: Float[Array, "Q J J"]) -> Float[Array, "Q J"]:
+        """Each ladder radius's weight of being the selected one (rows sum to 1)."""
+        n = self.steps + 1
+        z = (self.log_gamma - 0.5 * jnp.log(T + 1e-12)) / self.tau
+        log_s = jax.nn.log_sigmoid(z)
+        smaller = jnp.arange(n)[None, :] > jnp.arange(n)[:, None]  # b > a: r_b < r_a
+        log_A = jnp.sum(jnp.where(smaller[None], log_s, 0.0), axis=2)  # (Q, J)
+        # log P_a = sum_{a' >= a} log A_a'
+        log_P = jnp.flip(jnp.cumsum(jnp.flip(log_A, axis=1), axis=1), axis=1)
+        P = jnp.exp(log_P)
+        P_prev = jnp.concatenate([jnp.zeros_like(P[:, :1]), P[:, :-1]], axis=1)
+        return P - P_prev
+
+    def radius_from_gather(self, i: int, mp: MapGather,
+                           support: Float[Array, "Q D"] | None = None) -> Float[Array, " Q"]:
+        """Map ``i``'s radius at the points of its neighbour lists ``mp``."""
+        h, _, T, f = lepski_pilot(mp, support, steps=self.steps, shape=self.pilot_shape)
+        w = self.selection(T)
+        log_ratio = -0.5 * math.log(2.0) * jnp.arange(self.steps + 1, dtype=h.dtype)
+        log_sel = jnp.sum(w * log_ratio[None, :], axis=1)  # log(r_sel / h)
+        log_r = (jnp.log(h) + self.log_radius[i] + self.power * log_sel
+                 + self.edge_power * jnp.log(f))
+        return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
+
+    def describe(self) -> dict:
+        return {"model": "lepski", "radius": [float(x) for x in jnp.exp(self.log_radius)],
+                "gamma": float(jnp.exp(self.log_gamma)), "power": float(self.power),
+                "edge_power": float(self.edge_power), "steps": self.steps, "tau": self.tau,
+                "pilot_shape": self.pilot_shape}
+
+
 def radius_model(spec: dict, num_maps: int):
     """A radius model from its ``describe()`` dict (e.g. a fit result's ``params``)."""
     from .._errors import ConfigError
@@ -630,10 +780,17 @@ def radius_model(spec: dict, num_maps: int):
                                    f(math.log(float(spec["floor"]))),
                                    f(float(spec.get("edge_power", 0.0))),
                                    pilot_shape=float(spec.get("pilot_shape", 4.0)))
+        if kind == "lepski":
+            f = functools.partial(jnp.asarray, dtype=jnp.float32)
+            return LepskiRadius(jnp.log(f(r)), f(math.log(float(spec["gamma"]))),
+                                f(float(spec["power"])), f(float(spec.get("edge_power", 0.0))),
+                                steps=int(spec.get("steps", LEPSKI_STEPS)),
+                                tau=float(spec.get("tau", 0.25)),
+                                pilot_shape=float(spec.get("pilot_shape", 4.0)))
     except (TypeError, ValueError, KeyError) as e:
         raise ConfigError(f"radius model {spec!r}: {e}") from None
-    raise ConfigError(f"radius model is {kind!r}; expected 'global', 'per_map', 'adaptive' or "
-                      "'curvature'")
+    raise ConfigError(f"radius model is {kind!r}; expected 'global', 'per_map', 'adaptive', "
+                      "'curvature' or 'lepski'")
 
 
 def problem_image(

@@ -37,6 +37,7 @@ from .estimate import (
     ConeProblem,
     CurvatureRadius,
     GlobalRadius,
+    LepskiRadius,
     PerMapRadius,
     problem_image,
 )
@@ -278,21 +279,28 @@ def fit_radius(
     )
 
 
+#: Relative tolerance of :func:`truncated_fraction`'s test ``d_k < r^2`` (float32 rounding of
+#: ``sqrt`` then square is a few 1e-7).
+_TRUNC_RTOL = 1e-5
+
+
 def truncated_fraction(problems: Sequence[ConeProblem], model) -> float:
     """Fraction of (sample, map) pairs whose neighbour list is full before the kernel's edge."""
     bad = tot = 0
     for p in problems:
         for r, mp in zip(model.radii(p), p.maps, strict=True):
-            d_k = np.asarray(mp.dist2[:, -1])
-            r = np.minimum(np.asarray(r), float(mp.gather_radius))
-            bad += int(np.sum(np.asarray(mp.overflow) & (d_k < r * r)))
+            d_k = np.asarray(mp.dist2[:, -1], np.float64)
+            r = np.minimum(np.asarray(r, np.float64), float(mp.gather_radius))
+            # a radius capped at the k-th neighbour's distance (r = sqrt(d_k) in float32) can
+            # square to a hair above d_k: not truncated (the kernel vanishes there)
+            bad += int(np.sum(np.asarray(mp.overflow) & (d_k < r * r * (1.0 - _TRUNC_RTOL))))
             tot += int(np.sum(np.asarray(mp.count) > 0))
     return bad / max(tot, 1)
 
 
 def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: float = 0.0):
-    """A radius model by name: ``global``, ``per_map`` or ``adaptive``, started at ``radius``, or
-    ``curvature`` started at its AMSE optimum."""
+    """A radius model by name: ``global``, ``per_map`` or ``adaptive``, started at ``radius``,
+    ``curvature`` started at its AMSE optimum or ``lepski`` at its plain selection."""
     r = np.broadcast_to(np.asarray(radius, np.float64), (num_maps,) if np.ndim(radius) else ())
     if name == "global":
         return GlobalRadius(jnp.log(jnp.asarray(float(np.mean(r)), jnp.float32)))
@@ -303,8 +311,10 @@ def model_for(name: str, num_maps: int, radius: float | Sequence[float], alpha: 
         return AdaptiveRadius(jnp.log(jnp.asarray(r, jnp.float32)), jnp.asarray(alpha, jnp.float32))
     if name == "curvature":  # the AMSE optimum (``radius`` is not used: it is relative to h)
         return CurvatureRadius.analytic(num_maps)
-    raise ConfigError(f"radius model is {name!r}; expected 'global', 'per_map', 'adaptive' or "
-                      "'curvature'")
+    if name == "lepski":  # the plain selection at Gamma = 2 (``radius`` is not used either)
+        return LepskiRadius.initial(num_maps)
+    raise ConfigError(f"radius model is {name!r}; expected 'global', 'per_map', 'adaptive', "
+                      "'curvature' or 'lepski'")
 
 
 # --------------------------------------------------------------------------------------------
@@ -406,8 +416,8 @@ def load_fit_config(path) -> FitConfig:
         if "kernel" in d:
             kw["kernel"] = _choice(d["kernel"], tuple(sorted(KERNELS)), at.key(d, "kernel"))
         if "model" in d:
-            kw["model"] = _choice(d["model"], ("global", "per_map", "adaptive", "curvature"),
-                                 at.key(d, "model"))
+            kw["model"] = _choice(d["model"], ("global", "per_map", "adaptive", "curvature",
+                                               "lepski"), at.key(d, "model"))
         if "maps" in d:
             kw["maps"] = _choice(d["maps"], MAP_LAYOUTS, at.key(d, "maps"))
         if "solver" in d:

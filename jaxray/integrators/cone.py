@@ -12,7 +12,7 @@ gather). ``maps: caustic_global`` splits the photons into a caustic map (L S+ D)
 each with its own radius.
 
 The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map``,
-``adaptive`` with ``alpha``, or ``curvature``), or ``radius_file``, the ``fit.json`` that ``jaxray
+``adaptive`` with ``alpha``, ``curvature`` or ``lepski``), or ``radius_file``, the ``fit.json`` that ``jaxray
 fit`` wrote (its kernel and shape are used too; also a fit result of the study
 ``experiments/cone_fit.py``, whose ``params`` are the same). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
 1.25 % (caustic) of the scene's bounding-sphere radius. Rendering sums over *every* photon within
@@ -22,7 +22,9 @@ base radius), to which its radii are clipped. The curvature model
 (:class:`jaxray.cones.estimate.CurvatureRadius`; without a ``radius_file`` at its analytic AMSE
 constants, ``radius`` then being its factor ``exp(theta)``) takes its pilot from the ``pilot_k``
 (default 256) nearest photons within ``gather_radius`` (default 30 % of the bounding-sphere
-radius, the radius study's), as a fit does. ``support_directions: 16`` turns on the boundary
+radius, the radius study's), as a fit does; so does the Lepski model
+(:class:`jaxray.cones.estimate.LepskiRadius`; without a ``radius_file`` its plain selection at
+``Gamma = 2``). ``support_directions: 16`` turns on the boundary
 correction (each estimate divided by the kernel's mass on the surface around the point, from the
 surface's edges in that many directions; a ``radius_file`` fitted with it turns it on).
 """
@@ -39,9 +41,11 @@ import jax.numpy as jnp
 from .._errors import SceneError
 from ..cones.estimate import (
     CURVATURE_FLOOR,
+    LEPSKI_STEPS,
     MAP_LAYOUTS,
     AdaptiveRadius,
     CurvatureRadius,
+    LepskiRadius,
     camera_points,
     fixed_radius_estimate,
     gather_map,
@@ -56,8 +60,9 @@ from ..scene.arrays import SceneArrays
 #: Relative radii of the heuristic defaults (fractions of the bounding-sphere radius).
 HEURISTIC_GLOBAL = 0.05
 HEURISTIC_CAUSTIC = 0.0125
-RADIUS_MODELS = ("global", "per_map", "adaptive", "curvature")
-#: The curvature model's default gather radius (fraction of the bounding-sphere radius).
+RADIUS_MODELS = ("global", "per_map", "adaptive", "curvature", "lepski")
+#: The curvature and Lepski models' default gather radius (fraction of the bounding-sphere
+#: radius).
 CURVATURE_GATHER = 0.3
 
 
@@ -92,6 +97,8 @@ class ConeIntegrator(eqx.Module):
     support_directions: int = eqx.field(static=True)
     #: The curvature model's (variance_power, curvature_power, floor, edge_power, pilot_shape).
     curvature: tuple = eqx.field(static=True)
+    #: The Lepski model's (gamma, power, edge_power, steps, tau, pilot_shape).
+    lepski: tuple = eqx.field(static=True)
     pilot_k: int = eqx.field(static=True)
 
     def __init__(
@@ -113,6 +120,7 @@ class ConeIntegrator(eqx.Module):
         pilot_k: int = 256,
     ):
         curv = (1 / 6, 1 / 6, CURVATURE_FLOOR, 0.0, 4.0)
+        lep = (2.0, 1.0, 0.0, LEPSKI_STEPS, 0.25, 4.0)
         self.radius_file = str(radius_file)
         if self.radius_file:
             spec = self._read_fit(self.radius_file)
@@ -129,6 +137,14 @@ class ConeIntegrator(eqx.Module):
                         ("edge_power", 0.0), ("pilot_shape", 4.0)))
                 except (KeyError, TypeError, ValueError) as e:
                     raise SceneError(f"{radius_file}: curvature model params: {e}") from None
+            if radius_model == "lepski":
+                try:
+                    lep = tuple(float(spec.get(k, d)) for k, d in (
+                        ("gamma", None), ("power", None), ("edge_power", 0.0),
+                        ("steps", LEPSKI_STEPS), ("tau", 0.25), ("pilot_shape", 4.0)))
+                    lep = (*lep[:3], int(lep[3]), *lep[4:])
+                except (KeyError, TypeError, ValueError) as e:
+                    raise SceneError(f"{radius_file}: lepski model params: {e}") from None
         if kernel not in KERNELS:
             raise ValueError(f"kernel is {kernel!r}; expected one of {sorted(KERNELS)}")
         if maps not in MAP_LAYOUTS:
@@ -156,6 +172,7 @@ class ConeIntegrator(eqx.Module):
         self.cos_min = float(cos_min)
         self.support_directions = support_directions
         self.curvature = curv
+        self.lepski = lep
         self.pilot_k = pilot_k
 
     @staticmethod
@@ -201,20 +218,29 @@ class ConeIntegrator(eqx.Module):
         members = map_members(photons, self.maps, self.direct)
         rqs = []
         support = None
-        if self.radius_model == "curvature":
+        pilot = self.radius_model in ("curvature", "lepski")
+        if pilot:
             R = (jnp.asarray(self.gather_radius, r.dtype) if self.gather_radius > 0
                  else CURVATURE_GATHER * 0.5 * scene_diagonal(scene))
             if self.support_directions > 0:  # the pilot is boundary corrected too (as in a fit)
                 support = support_distances(scene, vp, R, directions=self.support_directions,
                                             cos_min=self.cos_min)
-            theta = jnp.log(jnp.asarray([g if g > 0 else 2.0 ** (-1 / 6) for g in (
+            default = 2.0 ** (-1 / 6) if self.radius_model == "curvature" else 1.0
+            theta = jnp.log(jnp.asarray([g if g > 0 else default for g in (
                 self.radius if len(self.radius) == n else self.radius * n)], r.dtype))
-            vpow, cpow, floor, epow, pilot_shape = self.curvature
-            model = CurvatureRadius(theta, jnp.asarray(vpow, r.dtype), jnp.asarray(cpow, r.dtype),
-                                    jnp.log(jnp.asarray(floor, r.dtype)),
-                                    jnp.asarray(epow, r.dtype), pilot_shape=pilot_shape)
-        for i, member in enumerate(members):
             if self.radius_model == "curvature":
+                vpow, cpow, floor, epow, pilot_shape = self.curvature
+                model = CurvatureRadius(theta, jnp.asarray(vpow, r.dtype),
+                                        jnp.asarray(cpow, r.dtype),
+                                        jnp.log(jnp.asarray(floor, r.dtype)),
+                                        jnp.asarray(epow, r.dtype), pilot_shape=pilot_shape)
+            else:
+                gamma, power, epow, steps, tau, pilot_shape = self.lepski
+                model = LepskiRadius(theta, jnp.log(jnp.asarray(gamma, r.dtype)),
+                                     jnp.asarray(power, r.dtype), jnp.asarray(epow, r.dtype),
+                                     steps=steps, tau=tau, pilot_shape=pilot_shape)
+        for i, member in enumerate(members):
+            if pilot:
                 mp = gather_map(scene, vp, photons, member, gather_radius=R, k=self.pilot_k,
                                 cos_min=self.cos_min)
                 rqs.append(jnp.minimum(model.radius_from_gather(i, mp, support), R))
