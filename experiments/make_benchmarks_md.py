@@ -452,7 +452,8 @@ def _radii_table(radii) -> list[str]:
         rows.append(row)
     a = radii["args"]
     return [
-        f"{a['size']}² views: fits on {a['train_views']} views x {a['fit_keys']} photon sets, "
+        f"{a['size']}² views, k = {a['k']} neighbours, photon counts {a['photons']}: fits on "
+        f"{a['train_views']} views x {a['fit_keys']} photon sets, "
         f"evaluated on held-out views x {a['eval_keys']} fresh photon sets; every heuristic "
         "at its best setting chosen on the evaluation set itself (favouring the heuristics). "
         "`_corrected`: the boundary-corrected estimator (kernel mass on the surface, "
@@ -465,18 +466,17 @@ def _radii_table(radii) -> list[str]:
     ]
 
 
-def cone_fit_section(radii, timing, radii_32=None) -> str:
+def cone_fit_section(studies, timing) -> str:
     out = [
         "## Cone estimator: fitted radius vs the best heuristic on held-out views",
         "",
         "Command: `python experiments/cone_fit.py --parts radii ...` (arguments in the JSON) and "
-        "`python experiments/cone_fit.py --parts timing --timing-k 256` (results/cone_fit_radii.json, "
-        "results/cone_fit_radii_32.json, results/cone_fit_timing.json)",
+        "`python experiments/cone_fit.py --parts timing --timing-k 256` ("
+        + ", ".join(f"results/{name}" for name in (*RADII_STUDIES, "cone_fit_timing.json")) + ")",
         "",
     ]
-    for r in (radii, radii_32):
-        if r is not None:
-            out += _radii_table(r)
+    for r in studies:
+        out += _radii_table(r)
     if timing is not None:
         t = timing["timing"]
         g = t["gradient_memory"]
@@ -494,6 +494,9 @@ def cone_fit_section(radii, timing, radii_32=None) -> str:
         )
     return "\n".join(out)
 
+
+#: The cone-radius studies shown, in order: 16² views, 32² views, 16² with k = 512 neighbours.
+RADII_STUDIES = ("cone_fit_radii.json", "cone_fit_radii_32.json", "cone_fit_radii_k512.json")
 
 SECTIONS = [
     ("traversal.json", traversal_section),
@@ -531,10 +534,10 @@ def main(argv=None) -> int:
         if data is not None:
             host = _host(data)
             parts += ["", section(data)] + (["", host] if host else [])
-    radii, timing = _load("cone_fit_radii.json"), _load("cone_fit_timing.json")
-    radii_32 = _load("cone_fit_radii_32.json")
-    if radii is not None or timing is not None:
-        parts += ["", cone_fit_section(radii, timing, radii_32)]
+    studies = [r for r in map(_load, RADII_STUDIES) if r is not None]
+    timing = _load("cone_fit_timing.json")
+    if studies or timing is not None:
+        parts += ["", cone_fit_section(studies, timing)]
     from jaxray.io import atomic_path
 
     with atomic_path(ROOT / "BENCHMARKS.md") as tmp:
