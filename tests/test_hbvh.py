@@ -86,19 +86,20 @@ def test_matches_brute_on_bunny(bunny, variant):
     for m in VARIANTS[variant][1]:
         assert acc.stats["mode_counts"][m] > 0.2 * acc.stats["n_inner"], acc.stats["mode_counts"]
     o, d = _rays_at(V, 3000, seed=0)
-    b = intersect_brute(V, F, o, d)
-    assert 0.2 < float(np.mean(np.asarray(b.prim) >= 0)) < 0.95
-    _check_closest(V, F, _intersect(acc, o, d), b, o, d)
-    bt = np.where(np.isfinite(np.asarray(b.t)), np.asarray(b.t), 1.0)
+    # and 1000 rays starting inside the mesh's spheres/boxes (origins near the surface), in the
+    # same closest-hit query: one compiled traversal (two ray counts compiled two)
+    rng = np.random.default_rng(2)
+    o2 = (V[rng.integers(0, len(V), 1000)] + rng.normal(size=(1000, 3)) * 0.002).astype(np.float32)
+    d2 = rng.normal(size=(1000, 3)).astype(np.float32)
+    oo, dd = np.concatenate([o, o2]), np.concatenate([d, d2])
+    b = intersect_brute(V, F, oo, dd)
+    assert 0.2 < float(np.mean(np.asarray(b.prim)[:3000] >= 0)) < 0.95
+    _check_closest(V, F, _intersect(acc, oo, dd), b, oo, dd)
+    bt = np.where(np.isfinite(np.asarray(b.t)), np.asarray(b.t), 1.0)[:3000]
     tmax = (bt * np.random.default_rng(1).uniform(0.5, 1.5, size=len(bt))).astype(np.float32)
     np.testing.assert_array_equal(
         np.asarray(_occluded(acc, o, d, tmax)), np.asarray(occluded_brute(V, F, o, d, tmax))
     )
-    # rays starting inside the mesh's spheres/boxes (origins near the surface)
-    rng = np.random.default_rng(2)
-    o2 = (V[rng.integers(0, len(V), 1000)] + rng.normal(size=(1000, 3)) * 0.002).astype(np.float32)
-    d2 = rng.normal(size=(1000, 3)).astype(np.float32)
-    _check_closest(V, F, _intersect(acc, o2, d2), intersect_brute(V, F, o2, d2), o2, d2)
 
 
 @pytest.mark.parametrize(
@@ -112,18 +113,19 @@ def test_matches_brute_on_round_mesh(variant):
     used = acc.stats["mode_counts"]
     assert used["sphere" if variant == "cheap_spheres" else "both"] > 0, used
     o, d = _rays_at(V, 2000, seed=5)
-    b = intersect_brute(V, F, o, d)
-    _check_closest(V, F, _intersect(acc, o, d), b, o, d)
-    tmax = np.where(np.isfinite(np.asarray(b.t)), np.asarray(b.t), 1.0).astype(np.float32)
-    np.testing.assert_array_equal(  # tmax exactly at the hit: strict, so not occluded
-        np.asarray(_occluded(acc, o, d, tmax)), np.asarray(occluded_brute(V, F, o, d, tmax))
-    )
     rng = np.random.default_rng(6)
     o2 = rng.uniform(-0.5, 0.5, size=(1000, 3)).astype(np.float32)  # inside the closed mesh:
     d2 = rng.normal(size=(1000, 3)).astype(np.float32)  # every ray hits
-    h2 = _intersect(acc, o2, d2)
-    assert (np.asarray(h2.prim) >= 0).all()
-    _check_closest(V, F, h2, intersect_brute(V, F, o2, d2), o2, d2)
+    # both ray sets in one closest-hit query: one compiled traversal (two ray counts compiled two)
+    oo, dd = np.concatenate([o, o2]), np.concatenate([d, d2])
+    b = intersect_brute(V, F, oo, dd)
+    h = _intersect(acc, oo, dd)
+    _check_closest(V, F, h, b, oo, dd)
+    assert (np.asarray(h.prim)[2000:] >= 0).all()
+    tmax = np.where(np.isfinite(np.asarray(b.t)), np.asarray(b.t), 1.0)[:2000].astype(np.float32)
+    np.testing.assert_array_equal(  # tmax exactly at the hit: strict, so not occluded
+        np.asarray(_occluded(acc, o, d, tmax)), np.asarray(occluded_brute(V, F, o, d, tmax))
+    )
 
 
 @pytest.mark.slow
