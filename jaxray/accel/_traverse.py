@@ -425,7 +425,7 @@ def compact_slots(mask, n_slots: int, limit=None):
     """The first lanes of ``mask`` in ``n_slots`` slots (a prefix sum and one scatter):
     ``(slot_lane, taken, n)``, the lane of each slot (0 past ``n``), the lanes that got one, and
     ``n = min(mask.sum(), limit)`` (``limit`` defaults to ``n_slots``)."""
-    rank = jnp.cumsum(mask, dtype=jnp.int32) - 1
+    rank = prefix_count(mask) - 1
     n = jnp.minimum(jnp.sum(mask, dtype=jnp.int32), n_slots if limit is None else limit)
     taken = mask & (rank < n)
     lanes = jnp.arange(mask.shape[0], dtype=jnp.int32)
@@ -433,6 +433,30 @@ def compact_slots(mask, n_slots: int, limit=None):
         jnp.zeros((n_slots,), jnp.int32).at[jnp.where(taken, rank, n_slots)].set(lanes, mode="drop")
     )
     return slot_lane, taken, n
+
+
+def prefix_count(mask):
+    """``jnp.cumsum(mask)`` (int32) of a 1-D bool ``mask`` from its bits packed into uint32 words:
+    per word a population count, a prefix sum over the (32x fewer) words, and per entry the
+    count of the set bits at or below it in its word. XLA:CPU lowers a cumsum to chains of
+    ``reduce-window`` ops (7.3 us for 2,048 lanes in the traversal loop, profiled), and the
+    compactions run 2-3 per loop step. Measured on the bunny-in-box path's rays (one thread, CPU
+    time, same run, against ``jnp.cumsum``): 0.94-0.97x the time of every closest-hit and shadow
+    query; without the two materialisations 1.2-1.4x (XLA re-fuses the packing into each
+    consumer); a float32 matmul prefix (blocks of 32 times a triangular matrix) 0.97-1.06x."""
+    n = mask.shape[0]
+    m = -(-n // 32)
+    bits = jnp.pad(mask, (0, 32 * m - n)).reshape(m, 32).astype(jnp.uint32)
+    words = bits << jnp.arange(32, dtype=jnp.uint32)
+    while words.shape[1] > 1:  # OR-fold the halves: 5 elementwise steps
+        h = words.shape[1] // 2
+        words = words[:, :h] | words[:, h:]
+    words = materialise(words[:, 0])
+    counts = lax.population_count(words).astype(jnp.int32)
+    before = jnp.cumsum(counts) - counts  # set bits in the words before
+    low = (jnp.uint32(2) << jnp.arange(32, dtype=jnp.uint32)) - jnp.uint32(1)  # bits <= j
+    within = lax.population_count(words[:, None] & low[None, :]).astype(jnp.int32)
+    return materialise((before[:, None] + within).reshape(-1)[:n])
 
 
 def materialise(x):
@@ -447,11 +471,8 @@ def active_first(act):
     scatter, O(R))."""
     a32 = act.astype(jnp.int32)
     n_active = jnp.sum(a32, dtype=jnp.int32)
-    pos = jnp.where(
-        act,
-        jnp.cumsum(a32, dtype=jnp.int32) - 1,
-        n_active + jnp.cumsum(1 - a32, dtype=jnp.int32) - 1,
-    )
+    before = prefix_count(act) - 1  # active entries up to and including each one, minus 1
+    pos = jnp.where(act, before, n_active + jnp.arange(act.shape[0], dtype=jnp.int32) - before - 1)
     R = act.shape[0]
     return jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32)), n_active
 
