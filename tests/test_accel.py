@@ -273,8 +273,10 @@ def test_empty_and_tiny_meshes():
         assert not np.asarray(_occluded(bvh, o, d, 10.0)).any()
     V = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32)
     bvh = build_accel(V, F, lanes=256)  # a single triangle: root is a leaf
-    h = _intersect(bvh, np.array([[0, 0, 1.0]], np.float32), np.array([[0, 0, -1.0]], np.float32))
-    assert int(h.prim[0]) == 0 and float(h.t[0]) == pytest.approx(1.0)
+    # five rays like the empty queries' (same BVH shapes): their compiled traversal
+    z1 = np.tile(np.float32([[0, 0, 1]]), (5, 1))  # from (0, 0, 1) along -z
+    h = _intersect(bvh, z1, -z1)
+    assert (np.asarray(h.prim) == 0).all() and np.asarray(h.t) == pytest.approx(1.0)
 
 
 def test_float64_path():

@@ -255,8 +255,10 @@ def test_empty_single_and_leaf_only(kind):
         assert not np.asarray(_occluded(acc, o, d, 10.0)).any()
     V = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32)
     acc = _build(V, np.array([[0, 1, 2]]), kind)  # a single triangle: the root is a leaf
-    h = _intersect(acc, np.array([[0, 0, 1.0]], np.float32), np.array([[0, 0, -1.0]], np.float32))
-    assert int(h.prim[0]) == 0 and float(h.t[0]) == pytest.approx(1.0)
+    # five rays like the empty queries' (same structure shapes): their compiled traversal
+    z1 = np.tile(np.float32([[0, 0, 1]]), (5, 1))  # from (0, 0, 1) along -z
+    h = _intersect(acc, z1, -z1)
+    assert (np.asarray(h.prim) == 0).all() and np.asarray(h.t) == pytest.approx(1.0)
 
 
 def test_long_leaves_are_tested_in_blocks():
