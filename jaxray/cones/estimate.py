@@ -649,7 +649,8 @@ def lepski_pilot(
     ``E[:, j]`` the estimate (summed over channels, boundary corrected with ``support``) with the
     Gaussian cone of ``shape`` at the ladder's radius ``r_j = h 2^(-j/2)``; ``T[:, a, b] =
     (E_a - E_b)^2 / Var(E_a - E_b)``, the squared z-score of the difference between two radii.
-    The variance is a plug-in one, ``m2 (I_aa / f_a + I_bb / f_b - 2 I_ab / max(f_a, f_b))``
+    The variance is a plug-in one, ``m2 / h^2 (I_aa / f_a + I_bb / f_b - 2 I_ab / max(f_a,
+    f_b))``, at least half of its value without the boundary, ``m2 / h^2 (I_aa + I_bb - 2 I_ab)``
     (:func:`_ladder_products`; ``m2`` the density of the photons' squared weights, estimated at
     ``h``; ``f`` the kernels' mass on the surface), not the photons' own ``sum (K c)^2``: at the
     ladder's small radii few or no photons fall, and a zero variance would reject every larger
@@ -680,9 +681,13 @@ def lepski_pilot(
     var = m2[:, None, None] * inv_h2[:, None, None] * (
         diag[:, :, None] + diag[:, None, :]
         - 2.0 * ip[None] / jnp.maximum(F[:, :, None], F[:, None, :]))
-    # the plug-in can round below the larger-radius variance alone: keep at least that
-    var = jnp.maximum(var, 0.5 * m2[:, None, None] * inv_h2[:, None, None]
-                      * jnp.maximum(diag[:, :, None], diag[:, None, :]))
+    # the boundary terms (the cross term's max(f_a, f_b) is a heuristic that keeps the sum
+    # positive) must not push it far below the exact variance without a boundary, which is > 0
+    # off the diagonal (Cauchy-Schwarz): keep at least half of that. (A floor at half the
+    # smaller radius's own variance, used before, dominated the exact value for adjacent rungs:
+    # 0.53 vs 0.21 at unit density, so their z-scores were ~2.5x too small on a uniform field.)
+    ex = jnp.diagonal(ip)[:, None] + jnp.diagonal(ip)[None, :] - 2.0 * ip
+    var = jnp.maximum(var, 0.5 * m2[:, None, None] * inv_h2[:, None, None] * ex[None])
     diff2 = (E[:, :, None] - E[:, None, :]) ** 2
     T = jnp.where(var > 0, diff2 / jnp.where(var > 0, var, 1.0), 0.0)
     return tuple(lax.stop_gradient(x) for x in (h, E, T, F[:, 0]))
