@@ -24,4 +24,6 @@ def cpu_info() -> dict:
     except OSError:
         pass
     isa = [x for x in ("avx2", "fma", "avx512f", "avx512bw", "avx512vl") if x in flags]
-    return {"cpu_model": model, "cpu_isa": isa, "cpu_count": os.cpu_count()}
+    # logical CPUs of the host, and those this process may run on (taskset)
+    return {"cpu_model": model, "cpu_isa": isa, "cpu_count": os.cpu_count(),
+            "cpu_affinity": len(os.sched_getaffinity(0))}

@@ -41,6 +41,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _machine import cpu_info
 
 from jaxray.cones.cache import build_cache, cached_view
 from jaxray.cones.estimate import (
@@ -500,7 +501,7 @@ def main(argv=None):
                     help="gather radius of the timing fit, fraction of the bounding-sphere radius "
                          "(at 10^6 photons ~400 photons lie within 2 %%: k = 256 lists hold most)")
     args = ap.parse_args(argv)
-    out = {"machine": {"python": platform.python_version(), "jax": jax.__version__,
+    out = {"machine": {**cpu_info(), "python": platform.python_version(), "jax": jax.__version__,
                        "devices": [str(d) for d in jax.devices()]},
            "args": vars(args) | {"out": str(args.out)}}
     rows, kern = [], None

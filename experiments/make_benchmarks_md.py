@@ -65,9 +65,13 @@ def _host(data) -> str | None:
     m = data.get("machine") if isinstance(data, dict) else None
     if not isinstance(m, dict) or "cpu_model" not in m:
         return None
-    isa = m["cpu_isa"]
+    isa, cpus = m["cpu_isa"], f"{m['cpu_count']} logical CPUs"
+    if m.get("cpu_affinity", m["cpu_count"]) != m["cpu_count"]:
+        cpus += f" ({m['cpu_affinity']} used)"
+    if not isa:  # not x86, or no flags line
+        return f"Host: {m['cpu_model']}, {cpus}."
     wide = "AVX-512" if "avx512f" in isa else "no AVX-512"
-    return f"Host: {m['cpu_model']}, {m['cpu_count']} cores, {', '.join(isa).upper() or 'no AVX2'} ({wide})."
+    return f"Host: {m['cpu_model']}, {cpus}, {', '.join(isa).upper()} ({wide})."
 
 
 def traversal_section(data) -> str:
@@ -452,7 +456,8 @@ def _radii_table(radii) -> list[str]:
         rows.append(row)
     a = radii["args"]
     return [
-        f"{a['size']}² views, k = {a['k']} neighbours, photon counts {a['photons']}: fits on "
+        f"{a['size']}² views, k = {a['k']} neighbours, "
+        f"{' and '.join(f'{p:,}' for p in a['photons'])} photons: fits on "
         f"{a['train_views']} views x {a['fit_keys']} photon sets, "
         f"evaluated on held-out views x {a['eval_keys']} fresh photon sets; every heuristic "
         "at its best setting chosen on the evaluation set itself (favouring the heuristics). "
@@ -466,16 +471,16 @@ def _radii_table(radii) -> list[str]:
     ]
 
 
-def cone_fit_section(studies, timing) -> str:
+def cone_fit_section(studies: dict, timing) -> str:
     out = [
         "## Cone estimator: fitted radius vs the best heuristic on held-out views",
         "",
         "Command: `python experiments/cone_fit.py --parts radii ...` (arguments in the JSON) and "
         "`python experiments/cone_fit.py --parts timing --timing-k 256` ("
-        + ", ".join(f"results/{name}" for name in (*RADII_STUDIES, "cone_fit_timing.json")) + ")",
+        + ", ".join(f"results/{name}" for name in (*studies, "cone_fit_timing.json")) + ")",
         "",
     ]
-    for r in studies:
+    for r in studies.values():
         out += _radii_table(r)
     if timing is not None:
         t = timing["timing"]
@@ -534,7 +539,7 @@ def main(argv=None) -> int:
         if data is not None:
             host = _host(data)
             parts += ["", section(data)] + (["", host] if host else [])
-    studies = [r for r in map(_load, RADII_STUDIES) if r is not None]
+    studies = {name: r for name in RADII_STUDIES if (r := _load(name)) is not None}
     timing = _load("cone_fit_timing.json")
     if studies or timing is not None:
         parts += ["", cone_fit_section(studies, timing)]

@@ -16,7 +16,7 @@ surfaces end their branch.
 emitters only, 2 adds direct light at the first hit, each further level one more specular
 bounce. The tree is traced breadth-first with static shapes: level ``k`` has ``2**k`` ray slots
 per camera sample, its live rays compacted to the front of one of two buffers of
-``2**(max_depth - 1)`` slots per sample, which every level after the camera rays reuses in one
+``2**(max_depth - 1)`` slots per sample (plus two shading blocks of slack), which every level after the camera rays reuses in one
 loop (one level reads a buffer, its children fill the other; inactive slots cost no traversal),
 so ``max_depth`` is limited to 12.
 """
@@ -168,8 +168,10 @@ def _trace(max_depth: int, jitter: bool, scene: SceneArrays, key, sample_index, 
     def generation(rays: _Rays, count, level, coherent: bool, spare: _Rays | None = None):
         """Trace one generation of C rays (live rays first, ``count`` of them; None: any order):
         (radiance per ray (C, 3), the live children compacted to the front of a generation of
-        ``size`` rays, how many). With ``count``, blocks of live rays are shaded and their
-        children appended to ``spare`` (``size`` + 2 blocks long, contents ignored) in place."""
+        ``size`` + 2 shading blocks of rays, how many). With ``count``, blocks of live rays are
+        shaded and their children appended to ``spare`` (that long, contents ignored) in place.
+        Past the live children only ``active`` (false) is reset: the other fields there are stale
+        rays of earlier levels, so every consumer masks by ``active``."""
         m = rays.o.shape[0]
         hits = intersect(scene.accel, rays.o, rays.d, rays.tmax, active=rays.active,
                          coherent=coherent)
