@@ -660,7 +660,9 @@ def lepski_pilot(
     R = mp.gather_radius
     d_k2 = mp.dist2[:, -1]
     full = mp.overflow & jnp.isfinite(d_k2)
-    h = jnp.clip(jnp.where(full, jnp.sqrt(jnp.where(full, d_k2, 0.0)), R), R_MIN, R)
+    # every rung at least R_MIN (the kernels clip below it, and the ladder's products assume not)
+    h_min = R_MIN * 2.0 ** (0.5 * steps)
+    h = jnp.clip(jnp.where(full, jnp.sqrt(jnp.where(full, d_k2, 0.0)), R), h_min, R)
     c = jnp.sum(mp.contrib, axis=-1)  # (Q, k), zero in empty slots
     s = jnp.asarray(shape, mp.contrib.dtype)
     K = get_kernel("gaussian")
