@@ -584,26 +584,57 @@ def _curvature_problem(dtype):
                        support=jnp.asarray(b, dtype))
 
 
-def test_curvature_radius_gradients_match_float64_finite_differences():
-    """d/dtheta of a boundary-corrected image under the curvature model (all five parameters)
-    by reverse and forward mode equal float64 central differences."""
+def _assert_grad_is_finite_difference(f, theta0, eps=1e-6):
+    """Reverse- and forward-mode derivatives of the scalar ``f`` at ``theta0`` (float64) equal
+    central differences, and every parameter matters."""
+    fd = np.array([(f(theta0.at[i].add(eps)) - f(theta0.at[i].add(-eps))) / (2 * eps)
+                   for i in range(theta0.shape[0])])
+    np.testing.assert_allclose(jax.grad(f)(theta0), fd, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(jax.jacfwd(f)(theta0), fd, rtol=1e-6, atol=1e-9)
+    assert np.all(np.abs(fd) > 0)
+
+
+def _mse_grad(p, ref):
+    """The compiled gradient, w.r.t. a radius model, of the MSE of ``p``'s image against ``ref``."""
+    return jax.jit(jax.grad(lambda m: jnp.mean((problem_image(p, m, "gaussian", 4.0) - ref) ** 2)))
+
+
+def _finite_radii(m, p, grads):
+    """``m``'s radii on ``p`` (returned) are finite and positive, and ``grads(m)`` finite."""
+    (r,) = (np.asarray(x) for x in m.radii(p))
+    assert np.all(np.isfinite(r)) and np.all(r > 0)
+    for leaf in jax.tree_util.tree_leaves(grads(m)):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    return r
+
+
+def _fit_synthetic(model: str):
+    """(synthetic views, a ``model`` radius fitted on them against a smoother reference (more
+    photons)); the fit lowers the MSE."""
+    views = _synthetic_views(3)
+    true = _synthetic_views(6, n_photons=20000)
+    refs = [np.asarray(problem_image(v, GlobalRadius(jnp.log(jnp.asarray(0.1))), "gaussian",
+                                     4.0)) for v in true]
+    res = fit_radius(views, refs, model=model_for(model, 1, 0.0), max_steps=100)
+    assert res.final_mse < res.initial_mse
+    return views, res
+
+
+@pytest.mark.parametrize("make, theta0", [
+    (lambda t: CurvatureRadius(t[:1], t[1], t[2], t[3], t[4]),  # all five parameters
+     [-0.3, 0.2, 0.15, np.log(0.02), 0.4]),
+    (lambda t: LepskiRadius(t[:1], t[1], t[2], t[3], steps=4, tau=0.5),  # its four
+     [-0.3, np.log(1.5), 0.8, 0.4]),
+], ids=["curvature", "lepski"])
+def test_pilot_radius_gradients_match_float64_finite_differences(make, theta0):
+    """d/dtheta of a boundary-corrected image under the curvature and Lepski models by reverse
+    and forward mode equal float64 central differences."""
     with jax.enable_x64(True):
         prob = _curvature_problem(np.float64)
         wts = jnp.asarray(np.random.default_rng(8).normal(size=(3, 4, 3)))
-        theta0 = jnp.asarray([-0.3, 0.2, 0.15, np.log(0.02), 0.4])
-
-        def f(t):
-            m = CurvatureRadius(t[:1], t[1], t[2], t[3], t[4])
-            return jnp.sum(problem_image(prob, m, "gaussian", 4.0) * wts)
-
-        g = jax.grad(f)(theta0)
-        jf = jax.jacfwd(f)(theta0)
-        eps = 1e-6
-        fd = np.array([(f(theta0.at[i].add(eps)) - f(theta0.at[i].add(-eps))) / (2 * eps)
-                       for i in range(5)])
-        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(jf, fd, rtol=1e-6, atol=1e-9)
-        assert np.all(np.abs(fd) > 0)
+        _assert_grad_is_finite_difference(
+            lambda t: jnp.sum(problem_image(prob, make(t), "gaussian", 4.0) * wts),
+            jnp.asarray(theta0))
 
 
 def test_curvature_radius_finite_and_loads_from_params():
@@ -615,24 +646,12 @@ def test_curvature_radius_finite_and_loads_from_params():
     ref = jnp.full((3, 4, 3), 0.5)
     with jax.debug_nans(True):
         for p in (prob, prob.uncorrected()):
-            @jax.jit
-            def grads(m, p=p):
-                return jax.grad(lambda m: jnp.mean((problem_image(p, m, "gaussian", 4.0) - ref)
-                                                   ** 2))(m)
-
+            grads = _mse_grad(p, ref)
             for t in ((0.0, 1 / 6, 1 / 6, -4.6, 0.5), (60.0, 5.0, -5.0, 60.0, 5.0),
                       (-60.0, -5.0, 5.0, -60.0, -5.0)):
-                m = CurvatureRadius(jnp.asarray([t[0]]), *(jnp.asarray(x) for x in t[1:]))
-                (r,) = m.radii(p)
-                assert np.all(np.isfinite(np.asarray(r))) and np.all(np.asarray(r) > 0)
-                for leaf in jax.tree_util.tree_leaves(grads(m)):
-                    assert np.all(np.isfinite(np.asarray(leaf))), t
-    views = _synthetic_views(3)
-    true = _synthetic_views(6, n_photons=20000)  # a smoother reference: more photons
-    refs = [np.asarray(problem_image(v, GlobalRadius(jnp.log(jnp.asarray(0.1))), "gaussian",
-                                     4.0)) for v in true]
-    res = fit_radius(views, refs, model=model_for("curvature", 1, 0.0), max_steps=100)
-    assert res.final_mse < res.initial_mse
+                _finite_radii(CurvatureRadius(jnp.asarray([t[0]]), *(jnp.asarray(x) for x in t[1:])),
+                              p, grads)
+    views, res = _fit_synthetic("curvature")
     params = res.params()
     assert params["model"] == "curvature"
     again = radius_model(params, 1)
@@ -676,28 +695,6 @@ def test_lepski_radius_shrinks_at_a_step_and_beats_best_global_radius(seed):
     assert np.all(w >= 0) and np.allclose(w.sum(1), 1.0, atol=1e-5)
 
 
-def test_lepski_radius_gradients_match_float64_finite_differences():
-    """d/dtheta of a boundary-corrected image under the Lepski model (its four parameters) by
-    reverse and forward mode equal float64 central differences."""
-    with jax.enable_x64(True):
-        prob = _curvature_problem(np.float64)
-        wts = jnp.asarray(np.random.default_rng(8).normal(size=(3, 4, 3)))
-        theta0 = jnp.asarray([-0.3, np.log(1.5), 0.8, 0.4])
-
-        def f(t):
-            m = LepskiRadius(t[:1], t[1], t[2], t[3], steps=4, tau=0.5)
-            return jnp.sum(problem_image(prob, m, "gaussian", 4.0) * wts)
-
-        g = jax.grad(f)(theta0)
-        jf = jax.jacfwd(f)(theta0)
-        eps = 1e-6
-        fd = np.array([(f(theta0.at[i].add(eps)) - f(theta0.at[i].add(-eps))) / (2 * eps)
-                       for i in range(4)])
-        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
-        np.testing.assert_allclose(jf, fd, rtol=1e-6, atol=1e-9)
-        assert np.all(np.abs(fd) > 0)
-
-
 def test_lepski_radius_finite_and_loads_from_params():
     """Under jax_debug_nans the Lepski model's radii and gradients are finite (empty list,
     zero-weight photons, overflowing lists, points on an edge, extreme parameters, with and
@@ -711,25 +708,14 @@ def test_lepski_radius_finite_and_loads_from_params():
             assert np.all(np.isfinite(E)) and np.all(np.isfinite(T)) and np.all(T >= 0)
             assert np.all(T[10] == 0) and np.all(T[11] == 0)  # no photons / zero weights
 
-            @jax.jit
-            def grads(m, p=p):
-                return jax.grad(lambda m: jnp.mean((problem_image(p, m, "gaussian", 4.0) - ref)
-                                                   ** 2))(m)
-
+            grads = _mse_grad(p, ref)
             for t in ((0.0, 0.7, 1.0, 0.0), (60.0, 60.0, 5.0, 5.0), (-60.0, -60.0, -5.0, -5.0)):
-                m = LepskiRadius(*(jnp.asarray(x, jnp.float32) for x in ([t[0]], *t[1:])))
-                (r,) = m.radii(p)
-                assert np.all(np.isfinite(np.asarray(r))) and np.all(np.asarray(r) > 0)
+                r = _finite_radii(
+                    LepskiRadius(*(jnp.asarray(x, jnp.float32) for x in ([t[0]], *t[1:]))), p,
+                    grads)
                 if t[0] >= 0:  # nothing rejects a radius where there are no photons: h
                     assert float(r[10]) == pytest.approx(float(h[10]))
-                for leaf in jax.tree_util.tree_leaves(grads(m)):
-                    assert np.all(np.isfinite(np.asarray(leaf))), t
-    views = _synthetic_views(3)
-    true = _synthetic_views(6, n_photons=20000)
-    refs = [np.asarray(problem_image(v, GlobalRadius(jnp.log(jnp.asarray(0.1))), "gaussian",
-                                     4.0)) for v in true]
-    res = fit_radius(views, refs, model=model_for("lepski", 1, 0.0), max_steps=100)
-    assert res.final_mse < res.initial_mse
+    views, res = _fit_synthetic("lepski")
     params = res.params()
     assert params["model"] == "lepski" and params["steps"] == 7
     again = radius_model(params, 1)
