@@ -179,6 +179,34 @@ def test_cone_integrator_boundary_correction(box):
     print(json.dumps(stats))
 
 
+def _fit_to_file(box, model: str, tmp_path):
+    """A ``model`` radius fitted on the training view (its MSE falls), saved as a fit result."""
+    res = fit_radius([box["probs"]["train"]], [box["refs"]["train"]],
+                     model=model_for(model, 1, 0.0), weights=[box["weights"]["train"]])
+    assert res.final_mse < res.initial_mse
+    fit_file = tmp_path / "fit.json"
+    fit_file.write_text(json.dumps(res.to_json()))
+    return res, fit_file
+
+
+def _cone_renders(box, variants):
+    """For each (name, integrator params) the training view rendered by ``integrator: cone``
+    (same seed: the same photons and camera samples), finite: (MSE against the reference over
+    emitter-free pixels, mean ratio to the reference)."""
+    scene, ref = box["views"]["train"], box["refs"]["train"]
+    m = box["weights"]["train"] > 0
+    errs = {}
+    for name, params in variants:
+        s = scene.replace(integrator=IntegratorSettings(
+            type="cone", max_depth=6, spp_per_pass=2,
+            params=(("num_photons", N_PHOTONS), *params)))
+        out = render(s, spp=4, progress=False)
+        assert np.all(np.isfinite(out.image)) and out.stats["nonfinite_samples"] == 0
+        errs[name] = (float(np.mean((out.image - ref)[m] ** 2)),
+                      float(out.image[m].mean() / ref[m].mean()))
+    return errs
+
+
 def test_cone_integrator_renders_with_fitted_curvature_radius(box, tmp_path):
     """``integrator: cone`` with a curvature model fitted on the training view (``radius_file``;
     its pilot from the integrator's own k = 96 neighbour lists within the same gather radius as
@@ -187,26 +215,11 @@ def test_cone_integrator_renders_with_fitted_curvature_radius(box, tmp_path):
     analytic constants, boundary corrected: its radii reach the gather radius, where the plain
     disc loses mass past the box's edges, measured mean 0.951 of the reference without the
     correction) renders a finite image whose mean is within 5 % of the reference."""
-    scene = box["views"]["train"]
-    ref = box["refs"]["train"]
-    res = fit_radius([box["probs"]["train"]], [ref], model=model_for("curvature", 1, 0.0),
-                     weights=[box["weights"]["train"]])
-    assert res.final_mse < res.initial_mse
-    fit_file = tmp_path / "fit.json"
-    fit_file.write_text(json.dumps(res.to_json()))
-    m = box["weights"]["train"] > 0
-    errs = {}
+    _, fit_file = _fit_to_file(box, "curvature", tmp_path)
     pilot = (("gather_radius", GATHER), ("pilot_k", 96))
-    for name, params in (("heuristic", ()), ("fitted", (("radius_file", str(fit_file)), *pilot)),
-                         ("analytic", (("radius_model", "curvature"), ("support_directions", 16),
-                                       *pilot))):
-        s = scene.replace(integrator=IntegratorSettings(
-            type="cone", max_depth=6, spp_per_pass=2,
-            params=(("num_photons", N_PHOTONS), *params)))
-        out = render(s, spp=4, progress=False)
-        assert np.all(np.isfinite(out.image)) and out.stats["nonfinite_samples"] == 0
-        errs[name] = (float(np.mean((out.image - ref)[m] ** 2)),
-                      float(out.image[m].mean() / ref[m].mean()))
+    errs = _cone_renders(box, (
+        ("heuristic", ()), ("fitted", (("radius_file", str(fit_file)), *pilot)),
+        ("analytic", (("radius_model", "curvature"), ("support_directions", 16), *pilot))))
     assert errs["fitted"][0] < errs["heuristic"][0], errs
     assert errs["analytic"][1] == pytest.approx(1.0, abs=0.05), errs
     print(json.dumps(errs))
@@ -217,23 +230,9 @@ def test_cone_integrator_renders_with_fitted_lepski_radius(box, tmp_path):
     pilot from the integrator's own k = 96 lists within the fit's gather radius) renders a finite
     image with a lower MSE than the heuristic radius (same seed: the same photons and camera
     samples)."""
-    scene = box["views"]["train"]
-    ref = box["refs"]["train"]
-    res = fit_radius([box["probs"]["train"]], [ref], model=model_for("lepski", 1, 0.0),
-                     weights=[box["weights"]["train"]])
-    assert res.final_mse < res.initial_mse
-    fit_file = tmp_path / "fit.json"
-    fit_file.write_text(json.dumps(res.to_json()))
-    m = box["weights"]["train"] > 0
-    errs = {}
-    for name, params in (("heuristic", ()), ("fitted", (("radius_file", str(fit_file)),
-                                                        ("gather_radius", GATHER),
-                                                        ("pilot_k", 96)))):
-        s = scene.replace(integrator=IntegratorSettings(
-            type="cone", max_depth=6, spp_per_pass=2,
-            params=(("num_photons", N_PHOTONS), *params)))
-        out = render(s, spp=4, progress=False)
-        assert np.all(np.isfinite(out.image)) and out.stats["nonfinite_samples"] == 0
-        errs[name] = float(np.mean((out.image - ref)[m] ** 2))
-    assert errs["fitted"] < errs["heuristic"], errs
+    res, fit_file = _fit_to_file(box, "lepski", tmp_path)
+    errs = _cone_renders(box, (
+        ("heuristic", ()),
+        ("fitted", (("radius_file", str(fit_file)), ("gather_radius", GATHER), ("pilot_k", 96)))))
+    assert errs["fitted"][0] < errs["heuristic"][0], errs
     print(json.dumps(errs | {"params": res.params()}))
