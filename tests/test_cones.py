@@ -12,8 +12,10 @@ import pytest
 
 from jaxray._errors import ConfigError
 from jaxray.cones.estimate import (
+    COVARIATES,
     AdaptiveRadius,
     ConeProblem,
+    CovariateRadius,
     CurvatureRadius,
     GlobalRadius,
     KNNAdaptiveRadius,
@@ -25,6 +27,7 @@ from jaxray.cones.estimate import (
     kernel_sum,
     lepski_pilot,
     problem_image,
+    radius_covariates,
     radius_model,
     support_distances,
 )
@@ -625,10 +628,15 @@ def _fit_synthetic(model: str):
      [-0.3, 0.2, 0.15, np.log(0.02), 0.4]),
     (lambda t: LepskiRadius(t[:1], t[1], t[2], t[3], steps=4, tau=0.5),  # its four
      [-0.3, np.log(1.5), 0.8, 0.4]),
-], ids=["curvature", "lepski"])
+    # its seven, with the covariates that vary on this problem (its photons have equal weights
+    # and its lists are full: the weight spread and the listed count are constant but at one
+    # point, so their derivatives, ~1e-8, are below what a central difference resolves)
+    (lambda t: CovariateRadius(t[:1], t[1:], _FD_COVARIATES, *_covariate_scaling()),
+     [-0.3, 0.1, -0.1, 0.05, -0.05, 0.2, 0.15]),
+], ids=["curvature", "lepski", "covariate"])
 def test_pilot_radius_gradients_match_float64_finite_differences(make, theta0):
-    """d/dtheta of a boundary-corrected image under the curvature and Lepski models by reverse
-    and forward mode equal float64 central differences."""
+    """d/dtheta of a boundary-corrected image under the curvature, Lepski and covariate models
+    by reverse and forward mode equal float64 central differences."""
     with jax.enable_x64(True):
         prob = _curvature_problem(np.float64)
         wts = jnp.asarray(np.random.default_rng(8).normal(size=(3, 4, 3)))
@@ -657,6 +665,90 @@ def test_curvature_radius_finite_and_loads_from_params():
     again = radius_model(params, 1)
     np.testing.assert_allclose(problem_image(views[0], again, "gaussian", 4.0),
                                problem_image(views[0], res.model, "gaussian", 4.0), rtol=1e-5)
+
+
+_FD_COVARIATES = ("log_density", "log_h", "log_a", "log_beta2", "log_f", "edge_distance")
+
+
+def _covariate_scaling():
+    """The covariate model's standardisation (mu, sd) of :data:`_FD_COVARIATES` over the blob
+    problem's points."""
+    m = CovariateRadius.initial([_curvature_problem(np.float32)], _FD_COVARIATES)
+    return m.mu, m.sd
+
+
+def test_covariate_radius_finite_and_loads_from_params():
+    """The covariates are finite and in range (no photons, zero-weight photons, overflowing
+    lists, points on an edge; with and without the boundary correction), and under
+    jax_debug_nans so are the covariate model's radii and gradients at extreme parameters; its
+    params load back through radius_model to the same image, and an unknown covariate is an
+    error."""
+    prob = _curvature_problem(np.float32)
+    ref = jnp.full((3, 4, 3), 0.5)
+    model = CovariateRadius.initial([prob])
+    with jax.debug_nans(True):
+        for p in (prob, prob.uncorrected()):
+            h, phi = (np.asarray(x) for x in radius_covariates(p.maps[0], p.support))
+            assert np.all(np.isfinite(phi)) and phi.shape == (12, len(COVARIATES))
+            col = dict(zip(COVARIATES, phi.T, strict=True))
+            assert np.all((col["edge_distance"] >= 0) & (col["edge_distance"] <= 1))
+            assert np.all(col["log_f"] <= 0) and np.all(col["log_weight_cv2"] >= 0)
+            assert np.all(col["log_h"] <= 1e-6)
+            grads = _mse_grad(p, ref)
+            for t, w in ((0.0, 0.0), (60.0, 5.0), (-60.0, -5.0)):
+                m = eqx.tree_at(lambda m: (m.log_radius, m.weights), model, (
+                    jnp.asarray([t], jnp.float32), jnp.full((len(COVARIATES),), w, jnp.float32)))
+                r = _finite_radii(m, p, grads)
+                assert np.all(r <= h * (1 + 1e-6))
+    assert model.describe()["model"] == "covariate"
+    m = eqx.tree_at(lambda m: m.weights, model, jnp.linspace(-0.3, 0.3, len(COVARIATES)))
+    again = radius_model(m.describe(), 1)
+    np.testing.assert_allclose(problem_image(prob, again, "gaussian", 4.0),
+                               problem_image(prob, m, "gaussian", 4.0), rtol=1e-5)
+    with pytest.raises(ValueError, match="unknown covariates"):
+        CovariateRadius.initial([prob], ("log_f", "colour"))
+    with pytest.raises(ConfigError):
+        radius_model(dict(m.describe(), names=["log_f"]), 1)
+
+
+def _edge_problem(seed, n=20000, q=256, radius=0.3, k=1024, grad=5.0):
+    """Uniform photons on the half plane x >= 0 ([0, 2] x [-2, 2]) carrying the linear
+    irradiance ``1 + grad x``, queries uniform in [0, 1] x [-1, 1], boundary corrected with the
+    exact distances to the edge x = 0: the truth at a query is ``1 + grad x``. Inside, a
+    symmetric kernel has no bias on a linear field (the best radius is the largest); at the edge
+    the corrected one-sided kernel's bias is first order in the radius."""
+    rng = np.random.default_rng(seed)
+    xy = np.stack([rng.uniform(0, 2, n), rng.uniform(-2, 2, n)], 1)
+    qxy = np.stack([rng.uniform(0, 1, q), rng.uniform(-1, 1, q)], 1)
+    mp = plane_gather(qxy, xy, np.repeat(((1.0 + grad * xy[:, 0]) * 8.0 / n)[:, None], 3, 1),
+                      radius, k)
+    b = _half_plane_support(qxy, 1, 16, radius)
+    p = ConeProblem(maps=(mp,), base=jnp.zeros((q, 3)), width=q, height=1, spp=1,
+                    support=jnp.asarray(b, jnp.float32))
+    return p, qxy, 1.0 + grad * qxy[:, 0]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_covariate_radius_shrinks_at_an_edge_and_beats_best_global_radius(seed):
+    """On a linear field that ends at an edge (boundary corrected), the covariate model with
+    the edge mass and the edge distance, fitted by LM, has an MSE below the best of 40 global
+    radii (measured 0.80 and 0.66 of it at seeds 0 and 1; the curvature model fitted from its
+    AMSE start: 0.98 / 0.97) and takes radii near the edge less than 0.6 of those far from it
+    (measured 0.16 vs 0.30 and 0.13 vs 0.30)."""
+    p, qxy, truth = _edge_problem(seed)
+
+    def err(m):
+        return float(np.mean((np.asarray(problem_image(p, m, "gaussian", 4.0))[0, :, 0]
+                              - truth) ** 2))
+
+    best = min(err(GlobalRadius(jnp.log(jnp.asarray(r)))) for r in np.geomspace(0.02, 0.3, 40))
+    ref = jnp.asarray(np.repeat(truth[None, :, None], 3, 2), jnp.float32)
+    res = fit_radius([p], [ref], model=CovariateRadius.initial([p], ("log_f", "edge_distance")),
+                     max_steps=100)
+    assert err(res.model) < 0.85 * best
+    (r,) = (np.asarray(x) for x in res.model.radii(p))
+    x = qxy[:, 0]
+    assert np.median(r[x < 0.1]) < 0.6 * np.median(r[x > 0.5])
 
 
 def _step_problem(seed, n=50000, q=256, radius=0.4, k=1024, step=5.0):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from jaxray.cones.cache import build_cache, cached_view, lookup, orientation
-from jaxray.cones.estimate import GlobalRadius, problem_image, view_problem
+from jaxray.cones.estimate import CovariateRadius, GlobalRadius, problem_image, view_problem
 from jaxray.cones.fit import emitter_free_weights, fit_radius, model_for, mse
 from jaxray.photons.tracing import trace_photons
 from jaxray.render import render
@@ -179,10 +179,12 @@ def test_cone_integrator_boundary_correction(box):
     print(json.dumps(stats))
 
 
-def _fit_to_file(box, model: str, tmp_path):
-    """A ``model`` radius fitted on the training view (its MSE falls), saved as a fit result."""
+def _fit_to_file(box, model, tmp_path):
+    """A radius model (a ``model_for`` name or a model) fitted on the training view (its MSE
+    falls), saved as a fit result."""
     res = fit_radius([box["probs"]["train"]], [box["refs"]["train"]],
-                     model=model_for(model, 1, 0.0), weights=[box["weights"]["train"]])
+                     model=model_for(model, 1, 0.0) if isinstance(model, str) else model,
+                     weights=[box["weights"]["train"]])
     assert res.final_mse < res.initial_mse
     fit_file = tmp_path / "fit.json"
     fit_file.write_text(json.dumps(res.to_json()))
@@ -235,4 +237,20 @@ def test_cone_integrator_renders_with_fitted_lepski_radius(box, tmp_path):
         ("heuristic", ()),
         ("fitted", (("radius_file", str(fit_file)), ("gather_radius", GATHER), ("pilot_k", 96)))))
     assert errs["fitted"][0] < errs["heuristic"][0], errs
+    print(json.dumps(errs | {"params": res.params()}))
+
+
+def test_cone_integrator_renders_with_fitted_covariate_radius(box, tmp_path):
+    """``integrator: cone`` with the covariate model fitted on the training view
+    (``radius_file``: its covariates' standardisation and weights; its pilot from the
+    integrator's own k = 96 lists within the fit's gather radius) renders a finite image with a
+    lower MSE than the heuristic radius (same seed: the same photons and camera samples), and
+    ``radius_model: covariate`` without a file is an error."""
+    res, fit_file = _fit_to_file(box, CovariateRadius.initial([box["probs"]["train"]]), tmp_path)
+    errs = _cone_renders(box, (
+        ("heuristic", ()),
+        ("fitted", (("radius_file", str(fit_file)), ("gather_radius", GATHER), ("pilot_k", 96)))))
+    assert errs["fitted"][0] < errs["heuristic"][0], errs
+    with pytest.raises(ValueError, match="radius_file"):
+        _cone_renders(box, (("bare", (("radius_model", "covariate"),)),))
     print(json.dumps(errs | {"params": res.params()}))

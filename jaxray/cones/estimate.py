@@ -26,6 +26,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
@@ -766,6 +767,102 @@ class LepskiRadius(eqx.Module):
                 "pilot_shape": self.pilot_shape}
 
 
+#: The gather-side covariates of :class:`CovariateRadius` (:func:`radius_covariates`), in order.
+COVARIATES = ("log_density", "log_h", "log_a", "log_beta2", "log_f", "edge_distance",
+              "log_weight_cv2", "log_count_h")
+
+
+def radius_covariates(
+    mp: MapGather, support: Float[Array, "Q D"] | None = None, shape: float = 4.0
+) -> tuple[Float[Array, " Q"], Float[Array, "Q C"]]:
+    """``(h, phi)``: the pilot radius and the covariates of :data:`COVARIATES` at each point,
+    from its neighbour list alone (so a render computes them as a fit does): the pilot density's
+    log ``count / (pi R^2)``; ``log(h / R)``; the curvature pilot's ``log a`` (relative
+    variance) and ``log(CURVATURE_FLOOR + beta2)`` (relative squared bias) and ``log f`` (the
+    kernel's mass on the surface at ``h``); the distance to the nearest surface edge relative to
+    ``h``, ``min_d b_d / h`` capped at 1 (1 without ``support``); ``log(n sum c^2 / (sum c)^2)``,
+    the spread of the listed photons' weights (0 when they are equal); ``log n``, the photons
+    listed (within ``h``). Points without photons get ``a = 1``, ``beta2 = 0`` and a weight
+    spread of 0. Constants of a fit (no gradient)."""
+    h, a, beta2, f = curvature_pilot(mp, support, shape)
+    R = mp.gather_radius
+    c = jnp.sum(mp.contrib, axis=-1)
+    listed = jnp.isfinite(mp.dist2)
+    n = jnp.sum(listed, axis=-1).astype(h.dtype)
+    s1 = jnp.sum(c, axis=-1)
+    has = (n > 0) & (s1 > 0)
+    cv2 = jnp.where(has, n * jnp.sum(c * c, axis=-1) / jnp.where(has, s1 * s1, 1.0), 1.0)
+    edge = (jnp.ones_like(h) if support is None
+            else jnp.minimum(jnp.min(support, axis=-1) / h, 1.0))
+    rho = mp.count.astype(h.dtype) / (jnp.pi * R * R)
+    rho_min = 1.0 / (jnp.pi * R * R)  # one photon: points without any get this density
+    phi = jnp.stack([jnp.log(jnp.maximum(rho, rho_min)), jnp.log(h / R), jnp.log(a),
+                     jnp.log(CURVATURE_FLOOR + beta2), jnp.log(f), edge,
+                     jnp.log(jnp.maximum(cv2, 1.0)), jnp.log(jnp.maximum(n, 1.0))], axis=-1)
+    return lax.stop_gradient(h), lax.stop_gradient(phi)
+
+
+class CovariateRadius(eqx.Module):
+    """A radius from several standardised covariates of the point (:func:`radius_covariates`),
+    per map::
+
+        log r = log h + theta_m + sum_i w_i (phi_i - mu_i) / sd_i
+
+    at most ``h`` (the list is complete only within it). ``names`` picks the covariates of
+    :data:`COVARIATES`; ``mu`` and ``sd`` (static) standardise them, fixed from the training
+    problems before a fit (:meth:`initial`), so the weights ``w`` are comparable and LM starts
+    from a well-scaled problem. ``theta_m`` and ``w`` are learnable. The curvature model is the
+    special case ``log_a``, ``log_beta2``, ``log_f`` with unstandardised weights."""
+
+    log_radius: Float[Array, " n"]
+    weights: Float[Array, " C"]
+    names: tuple = eqx.field(static=True)
+    mu: tuple = eqx.field(static=True)
+    sd: tuple = eqx.field(static=True)
+    pilot_shape: float = eqx.field(static=True, default=4.0)
+
+    @classmethod
+    def initial(cls, problems, names=COVARIATES, num_maps: int = 1,
+                pilot_shape: float = 4.0) -> CovariateRadius:
+        """``theta = w = 0`` (the pilot radius ``h`` itself), standardised over the points with
+        photons of ``problems`` (all maps together)."""
+        names = tuple(names)
+        bad = [n for n in names if n not in COVARIATES]
+        if bad:
+            raise ValueError(f"CovariateRadius: unknown covariates {bad}; expected {COVARIATES}")
+        col = [COVARIATES.index(n) for n in names]
+        rows = []
+        for p in problems:
+            for mp in p.maps:
+                _, phi = radius_covariates(mp, p.support, pilot_shape)
+                rows.append(np.asarray(phi)[np.asarray(mp.count) > 0][:, col])
+        x = np.concatenate(rows).astype(np.float64)
+        mu, sd = x.mean(0), x.std(0)
+        sd = np.where(sd > 1e-6, sd, 1.0)  # a constant covariate: weight without effect
+        f32 = jnp.float32
+        return cls(jnp.zeros((num_maps,), f32), jnp.zeros((len(names),), f32), names,
+                   tuple(float(v) for v in mu), tuple(float(v) for v in sd),
+                   pilot_shape=pilot_shape)
+
+    def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+        return tuple(self.radius_from_gather(i, mp, problem.support)
+                     for i, mp in enumerate(problem.maps))
+
+    def radius_from_gather(self, i: int, mp: MapGather,
+                           support: Float[Array, "Q D"] | None = None) -> Float[Array, " Q"]:
+        """Map ``i``'s radius at the points of its neighbour lists ``mp``."""
+        h, phi = radius_covariates(mp, support, self.pilot_shape)
+        col = jnp.asarray([COVARIATES.index(n) for n in self.names], jnp.int32)
+        z = (phi[:, col] - jnp.asarray(self.mu, h.dtype)) / jnp.asarray(self.sd, h.dtype)
+        log_r = jnp.log(h) + self.log_radius[i] + z @ self.weights.astype(h.dtype)
+        return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
+
+    def describe(self) -> dict:
+        return {"model": "covariate", "radius": [float(x) for x in jnp.exp(self.log_radius)],
+                "names": list(self.names), "weights": [float(x) for x in self.weights],
+                "mu": list(self.mu), "sd": list(self.sd), "pilot_shape": self.pilot_shape}
+
+
 def radius_model(spec: dict, num_maps: int):
     """A radius model from its ``describe()`` dict (e.g. a fit result's ``params``)."""
     from .._errors import ConfigError
@@ -787,6 +884,15 @@ def radius_model(spec: dict, num_maps: int):
                                    f(math.log(float(spec["floor"]))),
                                    f(float(spec.get("edge_power", 0.0))),
                                    pilot_shape=float(spec.get("pilot_shape", 4.0)))
+        if kind == "covariate":
+            names = tuple(str(n) for n in spec["names"])
+            w, mu, sd = (tuple(float(x) for x in spec[k]) for k in ("weights", "mu", "sd"))
+            if not (len(w) == len(mu) == len(sd) == len(names)) or not set(names) <= set(
+                    COVARIATES):
+                raise ValueError(f"names / weights / mu / sd do not match ({COVARIATES})")
+            return CovariateRadius(jnp.log(jnp.asarray(r, jnp.float32)),
+                                   jnp.asarray(w, jnp.float32), names, mu, sd,
+                                   pilot_shape=float(spec.get("pilot_shape", 4.0)))
         if kind == "lepski":
             f = functools.partial(jnp.asarray, dtype=jnp.float32)
             return LepskiRadius(jnp.log(f(r)), f(math.log(float(spec["gamma"]))),
@@ -797,7 +903,7 @@ def radius_model(spec: dict, num_maps: int):
     except (TypeError, ValueError, KeyError) as e:
         raise ConfigError(f"radius model {spec!r}: {e}") from None
     raise ConfigError(f"radius model is {kind!r}; expected 'global', 'per_map', 'adaptive', "
-                      "'curvature' or 'lepski'")
+                      "'curvature', 'lepski' or 'covariate'")
 
 
 def problem_image(

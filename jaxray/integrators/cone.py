@@ -12,7 +12,7 @@ gather). ``maps: caustic_global`` splits the photons into a caustic map (L S+ D)
 each with its own radius.
 
 The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map``,
-``adaptive`` with ``alpha``, ``curvature`` or ``lepski``), or ``radius_file``, the ``fit.json`` that ``jaxray
+``adaptive`` with ``alpha``, ``curvature``, ``lepski`` or ``covariate``), or ``radius_file``, the ``fit.json`` that ``jaxray
 fit`` wrote (its kernel and shape are used too; also a fit result of the study
 ``experiments/cone_fit.py``, whose ``params`` are the same). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
 1.25 % (caustic) of the scene's bounding-sphere radius. Rendering sums over *every* photon within
@@ -24,7 +24,9 @@ constants, ``radius`` then being its factor ``exp(theta)``) takes its pilot from
 (default 256) nearest photons within ``gather_radius`` (default 30 % of the bounding-sphere
 radius, the radius study's), as a fit does; so does the Lepski model
 (:class:`jaxray.cones.estimate.LepskiRadius`; without a ``radius_file`` its plain selection at
-``Gamma = 2``). ``support_directions: 16`` turns on the boundary
+``Gamma = 2``) and the covariate model (:class:`jaxray.cones.estimate.CovariateRadius`; only
+from a ``radius_file``, whose params hold its covariates' standardisation and weights).
+``support_directions: 16`` turns on the boundary
 correction (each estimate divided by the kernel's mass on the surface around the point, from the
 surface's edges in that many directions; a ``radius_file`` fitted with it turns it on).
 """
@@ -38,7 +40,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._errors import SceneError
+from .._errors import ConfigError, SceneError
 from ..cones.estimate import (
     CURVATURE_FLOOR,
     LEPSKI_STEPS,
@@ -52,6 +54,7 @@ from ..cones.estimate import (
     map_members,
     support_distances,
 )
+from ..cones.estimate import radius_model as radius_model_from_spec
 from ..cones.kernels import KERNELS, support_fraction
 from ..photons.maps import scene_diagonal
 from ..photons.tracing import trace_photons
@@ -60,7 +63,7 @@ from ..scene.arrays import SceneArrays
 #: Relative radii of the heuristic defaults (fractions of the bounding-sphere radius).
 HEURISTIC_GLOBAL = 0.05
 HEURISTIC_CAUSTIC = 0.0125
-RADIUS_MODELS = ("global", "per_map", "adaptive", "curvature", "lepski")
+RADIUS_MODELS = ("global", "per_map", "adaptive", "curvature", "lepski", "covariate")
 #: The curvature and Lepski models' default gather radius (fraction of the bounding-sphere
 #: radius).
 CURVATURE_GATHER = 0.3
@@ -99,6 +102,8 @@ class ConeIntegrator(eqx.Module):
     curvature: tuple = eqx.field(static=True)
     #: The Lepski model's (gamma, power, edge_power, steps, tau, pilot_shape).
     lepski: tuple = eqx.field(static=True)
+    #: The covariate model's fitted params (``radius_file``'s, as sorted JSON; "" otherwise).
+    covariate: str = eqx.field(static=True)
     pilot_k: int = eqx.field(static=True)
 
     def __init__(
@@ -121,6 +126,7 @@ class ConeIntegrator(eqx.Module):
     ):
         curv = (1 / 6, 1 / 6, CURVATURE_FLOOR, 0.0, 4.0)
         lep = (2.0, 1.0, 0.0, LEPSKI_STEPS, 0.25, 4.0)
+        cov = ""
         self.radius_file = str(radius_file)
         if self.radius_file:
             spec = self._read_fit(self.radius_file)
@@ -145,6 +151,13 @@ class ConeIntegrator(eqx.Module):
                     lep = (*lep[:3], int(lep[3]), *lep[4:])
                 except (KeyError, TypeError, ValueError) as e:
                     raise SceneError(f"{radius_file}: lepski model params: {e}") from None
+            if radius_model == "covariate":
+                try:
+                    radius_model_from_spec(spec, 1)
+                except ConfigError as e:
+                    raise SceneError(f"{radius_file}: covariate model params: {e}") from None
+                cov = json.dumps({k: spec[k] for k in ("names", "weights", "mu", "sd")}
+                                 | {"pilot_shape": spec.get("pilot_shape", 4.0)}, sort_keys=True)
         if kernel not in KERNELS:
             raise ValueError(f"kernel is {kernel!r}; expected one of {sorted(KERNELS)}")
         if maps not in MAP_LAYOUTS:
@@ -173,6 +186,9 @@ class ConeIntegrator(eqx.Module):
         self.support_directions = support_directions
         self.curvature = curv
         self.lepski = lep
+        if model == "covariate" and not cov:
+            raise ValueError("radius_model covariate needs a radius_file (its fitted params)")
+        self.covariate = cov
         self.pilot_k = pilot_k
 
     @staticmethod
@@ -218,7 +234,7 @@ class ConeIntegrator(eqx.Module):
         members = map_members(photons, self.maps, self.direct)
         rqs = []
         support = None
-        pilot = self.radius_model in ("curvature", "lepski")
+        pilot = self.radius_model in ("curvature", "lepski", "covariate")
         if pilot:
             R = (jnp.asarray(self.gather_radius, r.dtype) if self.gather_radius > 0
                  else CURVATURE_GATHER * 0.5 * scene_diagonal(scene))
@@ -234,6 +250,10 @@ class ConeIntegrator(eqx.Module):
                                         jnp.asarray(cpow, r.dtype),
                                         jnp.log(jnp.asarray(floor, r.dtype)),
                                         jnp.asarray(epow, r.dtype), pilot_shape=pilot_shape)
+            elif self.radius_model == "covariate":
+                model = radius_model_from_spec(
+                    dict(json.loads(self.covariate), model="covariate", radius=1.0), n)
+                model = eqx.tree_at(lambda m: m.log_radius, model, theta)
             else:
                 gamma, power, epow, steps, tau, pilot_shape = self.lepski
                 model = LepskiRadius(theta, jnp.log(jnp.asarray(gamma, r.dtype)),
