@@ -3,7 +3,8 @@
 ``--parts`` picks the studies (default ``radii kernels cache``):
 
 - ``radii``: fitted against heuristic radii across photon counts. The models (global, Abramson
-  adaptive, adaptive with the Gaussian's shape, k-NN-pilot adaptive, curvature, Lepski) are fitted
+  adaptive, adaptive with the Gaussian's shape, k-NN-pilot adaptive, curvature, Lepski,
+  covariate) are fitted
   jointly on ``--train-views`` views x ``--fit-keys`` photon sets and evaluated on two held-out
   views x ``--eval-keys`` fresh photon sets (new camera samples too). Each heuristic (fixed radii
   with the box and Gaussian kernels, Jensen's k-NN radius, the pilot-density k-NN radius) gets its
@@ -17,6 +18,9 @@
   photon gather per view, and the difference between the two images.
 - ``timing``: the issue's size, a global-radius fit on one 256 x 256 view with 10^6 photon paths:
   wall and CPU time of each stage, peak resident memory, XLA's buffers of the gradient.
+- ``covariates``: what predicts the per-pixel oracle radius (:func:`covariate_study`):
+  correlations and least-squares R^2 of the covariates against it on the training and held-out
+  views, and the oracle chosen on half the photon sets and scored on the other half.
 
     python experiments/cone_fit.py --out results/cone_fit --parts radii --size 16 \
         --photons 4000 16000
@@ -32,6 +36,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import math
 import os
 import platform
 import resource
@@ -45,15 +50,19 @@ from _machine import cpu_info
 
 from jaxray.cones.cache import build_cache, cached_view
 from jaxray.cones.estimate import (
+    COVARIATES,
     LEPSKI_STEPS,
     AdaptiveRadius,
+    CovariateRadius,
     GlobalRadius,
     KNNAdaptiveRadius,
     KNNRadius,
     LepskiRadius,
     camera_points,
+    facing_normal,
     fixed_radius_estimate,
     problem_image,
+    radius_covariates,
     view_problem,
 )
 from jaxray.cones.fit import (
@@ -86,6 +95,8 @@ FRACTIONS = (0.00625, 0.0125, 0.025, 0.05, 0.1)
 KNN = (8, 16, 32, 64, 128, 256)
 #: k of the pilot-density k-NN radius (it needs no neighbour list this long).
 KNN_PILOT = (16, 32, 64, 128, 256, 512, 1024)
+#: The covariate model's covariates in the radius study (``--covariates``).
+COVARIATE_DEFAULT = COVARIATES
 
 
 def view(size, origin, target):
@@ -291,9 +302,13 @@ def radius_study(args, out):
                 ("fit_curvature_shape", model_for("curvature", 1, r0), True),
                 ("fit_lepski", lepski, False),
                 ("fit_lepski_shape", lepski, True),
+                ("fit_covariate", "covariate", False),
+                ("fit_covariate_shape", "covariate", True),
             ):
                 if args.fits and name not in args.fits:
                     continue
+                if model == "covariate":  # standardised over the training problems
+                    model = CovariateRadius.initial(fp, args.covariates)
                 res = fit_radius(fp, fit_r, model=model, weights=fit_w, fit_shape=fit_shape,
                                  max_steps=args.max_steps)
                 fits[name + suffix] = dict(
@@ -338,6 +353,232 @@ def radius_study(args, out):
                           "oracle": row["oracle_pixel_radius"]}, default=str))
     out["radii"] = rows
     return rows
+
+
+#: Covariates of the diagnostic that need the camera (not in a ConeProblem): the pixel's
+#: footprint at the hit relative to the pilot radius, the cosine of the view angle, and how well
+#: the normals of the pixel's and its 8 neighbours' samples agree (1: one plane).
+CAMERA_COVARIATES = ("log_footprint", "cos_view", "normal_agreement")
+
+
+def _pixel_covariates(a, vp, problem, size, spp):
+    """Per-pixel means over the camera samples of :func:`radius_covariates` and
+    :data:`CAMERA_COVARIATES` (the latter from the visible points ``vp`` of the problem's own
+    camera samples), (H, W, C), and the mean ``log h``."""
+    mp = problem.maps[0]
+    h, phi = (np.asarray(x, np.float64) for x in radius_covariates(mp, problem.support))
+    pos, n_f = np.asarray(vp.position, np.float64), np.asarray(
+        facing_normal(vp.normal, vp.wo), np.float64)
+    cam = a.camera
+    origin = np.asarray(cam.to_world, np.float64)[:3, 3]
+    pixel_angle = 2.0 * float(cam.half_extent[0]) / cam.width
+    dist = np.linalg.norm(pos - origin, axis=-1)
+    footprint = np.log(np.maximum(dist * pixel_angle / h, 1e-6))
+    cos_view = np.abs(np.sum(n_f * np.asarray(vp.wo, np.float64), axis=-1))
+    found = np.asarray(vp.found)
+    nsum = np.where(found[:, None], n_f, 0.0).reshape(size, size, spp, 3).sum(2)
+    cnt = found.reshape(size, size, spp).sum(2).astype(np.float64)
+    pad_n = np.pad(nsum, ((1, 1), (1, 1), (0, 0)))
+    pad_c = np.pad(cnt, 1)
+    box_n = sum(pad_n[i:i + size, j:j + size] for i in range(3) for j in range(3))
+    box_c = sum(pad_c[i:i + size, j:j + size] for i in range(3) for j in range(3))
+    agree = np.linalg.norm(box_n, axis=-1) / np.maximum(box_c, 1.0)
+    per_sample = np.concatenate([phi, footprint[:, None], cos_view[:, None]], axis=1)
+    pix = per_sample.reshape(size, size, spp, -1).mean(2)
+    return np.concatenate([pix, agree[..., None]], axis=-1), np.log(h).reshape(
+        size, size, spp).mean(2), found.reshape(size, size, spp).all(2)
+
+
+def _oracle_maps(problems, ref, radii):
+    """Per-pixel squared error (channel mean) of each fixed radius with the boundary-corrected
+    Gaussian cone, per replicate: (replicates, len(radii), H, W)."""
+    err = []
+    for r in radii:
+        m = GlobalRadius(jnp.log(jnp.asarray(r, jnp.float32)))
+        imgs = np.stack([i.astype(np.float64) for i in images(problems, m, "gaussian", 4.0)])
+        err.append(np.mean((imgs - ref) ** 2, axis=3))
+    return np.stack(err, axis=1)
+
+
+def _box3(x):
+    """Sum over each pixel's 3 x 3 neighbourhood (zero outside) of (..., H, W)."""
+    pad = np.pad(x, [(0, 0)] * (x.ndim - 2) + [(1, 1), (1, 1)])
+    h, w = x.shape[-2:]
+    return sum(pad[..., i:i + h, j:j + w] for i in range(3) for j in range(3))
+
+
+def _cross_validated_oracle(errs, weights, radii):
+    """Per-pixel oracle radii chosen on half of each view's replicates (photon sets and camera
+    samples) and scored on the other half, both ways, against the best global radius scored
+    there (weighted pixel means; ratios to it). Choices: ``free`` (any of the radii),
+    ``within_2x`` (radii within a factor 2 of the choosing half's best global radius),
+    ``smoothed_3x3`` (each pixel takes the radius best over its 3 x 3 neighbourhood: a radius
+    that varies smoothly in space survives this) and both. ``in_sample`` scores the free choice
+    on the half it was chosen on. If the oracle's gain were a spatial variation of the best
+    radius, it would survive the swap; what it gains only in sample is the noise of the
+    replicates it picks."""
+    keys = ("free", "within_2x", "smoothed_3x3", "smoothed_3x3_within_2x")
+    num = dict.fromkeys(("in_sample", "best_global", *keys), 0.0)
+    den = 0.0
+    for err, w in zip(errs, weights, strict=True):
+        half = err.shape[0] // 2
+        for a, b in ((slice(0, half), slice(half, 2 * half)), (slice(half, 2 * half),
+                                                                slice(0, half))):
+            ea, eb = err[a].mean(0), err[b].mean(0)  # (radii, H, W)
+            g = int(np.argmin(np.sum(w[None] * ea, axis=(1, 2))))
+            near = np.abs(np.log(radii / radii[g])) <= math.log(2.0) + 1e-9
+            wa = w[None] * ea
+            for key in keys:
+                score = _box3(wa) if key.startswith("smoothed") else ea
+                if key.endswith("within_2x"):
+                    score = np.where(near[:, None, None], score, np.inf)
+                pick = np.argmin(score, axis=0)
+                num[key] += float(np.sum(w * np.take_along_axis(eb, pick[None], 0)[0]))
+            num["in_sample"] += float(np.sum(w * eb.min(0)))
+            num["best_global"] += float(np.sum(w[None] * eb, axis=(1, 2)).min())
+            den += float(np.sum(w))
+    out = {k: v / den for k, v in num.items()}
+    return out | {f"{k}_vs_global": out[k] / out["best_global"] for k in ("in_sample", *keys)}
+
+
+def _lsq(x, y, w):
+    """Weighted least squares of ``y`` on standardised ``x`` (with an intercept): the
+    coefficients, the means and scales, and the weighted R^2."""
+    mu = np.average(x, axis=0, weights=w)
+    sd = np.sqrt(np.average((x - mu) ** 2, axis=0, weights=w))
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    z = np.concatenate([np.ones((len(y), 1)), (x - mu) / sd], axis=1)
+    sw = np.sqrt(w)[:, None]
+    coef = np.linalg.lstsq(z * sw, y * sw[:, 0], rcond=None)[0]
+    return coef, mu, sd
+
+
+def _r2(coef, mu, sd, x, y, w):
+    z = np.concatenate([np.ones((len(y), 1)), (x - mu) / sd], axis=1)
+    res = y - z @ coef
+    ybar = np.average(y, weights=w)
+    return float(1.0 - np.sum(w * res ** 2) / np.sum(w * (y - ybar) ** 2))
+
+
+#: Covariate sets whose least-squares fits of the oracle log radius the diagnostic reports.
+COVARIATE_SETS = {
+    "all": COVARIATES + CAMERA_COVARIATES,
+    "gather": COVARIATES,
+    "camera": ("log_h",) + CAMERA_COVARIATES,
+    "curvature": ("log_h", "log_a", "log_beta2", "log_f"),
+    "edge": ("log_h", "log_f"),
+    "density": ("log_density",),
+}
+
+
+def covariate_study(args, out):
+    """What predicts the per-pixel oracle radius: at the training views' camera samples (fit
+    photon sets) and the held-out views' (fresh photon sets), with the boundary-corrected
+    Gaussian cone, each pixel's oracle log radius (of 16 radii, the one with the least squared
+    error against the reference, averaged over the photon sets) against the covariates of
+    :data:`jaxray.cones.estimate.COVARIATES` and :data:`CAMERA_COVARIATES` (pixel means):
+    Pearson correlations with the oracle log radius and with it less ``log h`` (what a model
+    ``h exp(theta . phi)`` must predict), and least-squares fits of it on covariate sets
+    (standardised, fitted on the training pixels; R^2 there and on the held-out pixels with the
+    training coefficients). ``w``: unweighted, and weighted by each pixel's stake (its error at
+    the best global radius less its oracle error: where the radius matters)."""
+    size = args.size
+    train = [view(size, *v) for v in TRAIN[:args.train_views]]
+    held = [view(size, *v) for v in HELD_OUT]
+    a_train = [scene_arrays(s)[0] for s in train]
+    a_held = [scene_arrays(s)[0] for s in held]
+    ref_train = [reference_pair(s, args.ref_spp) for s in train]
+    ref_held = [reference_pair(s, args.ref_spp) for s in held]
+    r_bs = 0.5 * float(scene_diagonal(a_train[0]))
+    R = args.gather * r_bs
+    radii = np.geomspace(0.005 * r_bs, R, 16)
+    names = COVARIATES + CAMERA_COVARIATES
+    rows = []
+    for n in args.photons:
+        trace = jax.jit(lambda a, key, n=n: trace_photons(a, key=key, num_photons=n, max_depth=6))
+        gather = jax.jit(lambda a, ph, key: view_problem(
+            a, ph, key=key, spp=args.spp, max_depth=6, gather_radius=(R,), k=args.k,
+            support_directions=args.support_directions))
+        points = jax.jit(lambda a, key: camera_points(a, key=key, spp=args.spp, max_depth=6,
+                                                      direct=False))
+        sets = {"train": (a_train, ref_train, [1 + f for f in range(args.fit_keys)], 1000),
+                "held_out": (a_held, ref_held, [500 + e for e in range(args.eval_keys)], 2000)}
+        data, oracle_cv = {}, {}
+        for split, (arrs, refs, seeds, base) in sets.items():
+            phs = [trace(arrs[0], jax.random.key(s)) for s in seeds]
+            xs, ys, ws, stake_err, cv_errs, cv_w = [], [], [], [], [], []
+            for i, a in enumerate(arrs):
+                probs, covs, logh, found = [], [], [], []
+                for f, ph in enumerate(phs):
+                    key = jax.random.key(base + 10 * f + i)
+                    p = gather(a, ph, key)
+                    probs.append(p)
+                    c, lh, fd = _pixel_covariates(a, points(a, key), p, size, args.spp)
+                    covs.append(c)
+                    logh.append(lh)
+                    found.append(fd)
+                err_rep = _oracle_maps(probs, refs[i][0], radii)
+                err = err_rep.mean(0)
+                wv = np.min([emitter_free_weights(p, refs[i][2]) for p in probs], 0)
+                cv_errs.append(err_rep)
+                cv_w.append(wv)
+                ok = (wv > 0) & np.all(found, 0) & (np.ptp(err, axis=0) > 0)
+                xs.append(np.mean(covs, 0)[ok])
+                ys.append(np.log(radii[np.argmin(err, axis=0)] / r_bs)[ok])
+                stake_err.append((err[:, ok], np.min(err, axis=0)[ok]))
+                ws.append(np.mean(logh, 0)[ok] - math.log(r_bs))
+            data[split] = (np.concatenate(xs), np.concatenate(ys), np.concatenate(ws),
+                           stake_err)
+            oracle_cv[split] = _cross_validated_oracle(cv_errs, cv_w, radii)
+        # stake: each pixel's error at the best global radius (on the training pixels) less its
+        # oracle error
+        tot = sum(e.sum(1) for e, _ in data["train"][3])
+        g = int(np.argmin(tot))
+        row = {"photons": n, "radii_over_rbs": (radii / r_bs).tolist(),
+               "best_global_radius_over_rbs": float(radii[g] / r_bs), "splits": {},
+               "oracle_cross_validated": oracle_cv}
+        fits = {}
+        for split, (x, y, logh, se) in data.items():
+            stake = np.concatenate([e[g] - m for e, m in se])
+            w = {"unweighted": np.ones_like(y), "stake": np.maximum(stake, 0.0) + 1e-30}
+            data[split] = (x, y, logh, w)
+            row["splits"][split] = {
+                "pixels": len(y),
+                "oracle_log_radius_mean": float(np.mean(y)),
+                "oracle_log_radius_std": float(np.std(y)),
+                "oracle_at_bounds": [float(np.mean(y <= np.log(radii[0] / r_bs) + 1e-9)),
+                                     float(np.mean(y >= np.log(radii[-1] / r_bs) - 1e-9))],
+                "correlation": {wn: {nm: {
+                    "log_r": float(_wcorr(x[:, j], y, ww)),
+                    "log_r_over_h": float(_wcorr(x[:, j], y - logh, ww))}
+                    for j, nm in enumerate(names)} for wn, ww in w.items()}}
+        x, y, _, w = data["train"]
+        xh, yh, _, wh = data["held_out"]
+        for wn in ("unweighted", "stake"):
+            for sn, cols in COVARIATE_SETS.items():
+                j = [names.index(c) for c in cols]
+                coef, mu, sd = _lsq(x[:, j], y, w[wn])
+                fits[f"{sn}_{wn}"] = {
+                    "covariates": list(cols), "coef_standardised": coef[1:].tolist(),
+                    "intercept": float(coef[0]),
+                    "r2_train": _r2(coef, mu, sd, x[:, j], y, w[wn]),
+                    "r2_held_out": _r2(coef, mu, sd, xh[:, j], yh, wh[wn])}
+        row["least_squares"] = fits
+        rows.append(row)
+        print(json.dumps({"photons": n, "oracle_cv": oracle_cv, "corr_train": {
+            nm: round(v["log_r"], 3) for nm, v in row["splits"]["train"]["correlation"][
+                "unweighted"].items()}, "r2": {k: (round(v["r2_train"], 3),
+                                                  round(v["r2_held_out"], 3))
+                                              for k, v in fits.items()}}))
+    out["covariates"] = rows
+    return rows
+
+
+def _wcorr(a, b, w):
+    am, bm = np.average(a, weights=w), np.average(b, weights=w)
+    cov = np.average((a - am) * (b - bm), weights=w)
+    den = np.sqrt(np.average((a - am) ** 2, weights=w) * np.average((b - bm) ** 2, weights=w))
+    return cov / den if den > 0 else 0.0
 
 
 def kernel_study(args, out):
@@ -471,7 +712,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("results"))
     ap.add_argument("--parts", nargs="+", default=["radii", "kernels", "cache"],
-                    choices=["radii", "kernels", "cache", "timing"])
+                    choices=["radii", "kernels", "cache", "timing", "covariates"])
     ap.add_argument("--size", type=int, default=24)
     ap.add_argument("--spp", type=int, default=4, help="camera samples per pixel of the views")
     ap.add_argument("--ref-spp", type=int, default=1024, help="per reference (two are averaged)")
@@ -490,6 +731,8 @@ def main(argv=None):
                     help="k of the fitted k-NN-pilot adaptive radii")
     ap.add_argument("--lepski-steps", type=int, default=LEPSKI_STEPS,
                     help="the Lepski model's ladder: radii h 2^(-j/2), j = 0 .. this")
+    ap.add_argument("--covariates", nargs="+", default=list(COVARIATE_DEFAULT),
+                    choices=COVARIATES, help="the covariate model's covariates")
     ap.add_argument("--fits", nargs="*", default=[],
                     help="fit columns to run (e.g. fit_global fit_curvature; default: all)")
     ap.add_argument("--orbit", type=int, default=6, help="views in the cache orbit")
@@ -513,6 +756,8 @@ def main(argv=None):
             cache_study(args, out, kern[3])
     if "timing" in args.parts:
         timing_study(args, out)
+    if "covariates" in args.parts:
+        covariate_study(args, out)
     write_json(args.out / "cone_fit.json", out)
     if rows or kern:
         plot(args.out / "cone_fit.png", rows, kern)
