@@ -302,11 +302,16 @@ def test_guided_emission_is_unbiased_and_aims_at_specular_surfaces(light):
 
 
 def test_min_bounces_drops_direct_photons_before_compaction():
+    # The furnace test's cavity and tracer settings: its compiled program traces ``every`` (2,048
+    # photons at depth 4 compiled a tracer of their own: 18.7 -> 11.4 CPU-s). More than 2^15
+    # photons arrive in all, so a capacity of 2^15 holds the indirect ones only if the direct ones
+    # are dropped before compaction.
     arr, _ = scene_arrays(sphere_cavity(albedo=0.5, emission=None, point_intensity=1.0))
-    kw = {"num_photons": 2048, "max_depth": 4}
+    kw = {"num_photons": 20_000, "max_depth": 6}
     every = trace(arr, key=jax.random.key(2), **kw)
-    indirect = trace(arr, key=jax.random.key(2), min_bounces=1, capacity=4096, **kw)
+    indirect = trace(arr, key=jax.random.key(2), min_bounces=1, capacity=1 << 15, **kw)
     v = np.asarray(every.valid) & (np.asarray(every.bounces) >= 1)
+    assert not bool(every.overflow) and np.asarray(every.valid).sum() > 1 << 15
     assert not bool(indirect.overflow)
     assert int(np.asarray(indirect.valid).sum()) == int(v.sum())
     assert (np.asarray(indirect.bounces)[np.asarray(indirect.valid)] >= 1).all()
