@@ -54,10 +54,19 @@ _packets = jax.jit(
     ),
     static_argnames=("any_hit", "packet", "lanes"),
 )
-_single = jax.jit(
+_single_jit = jax.jit(
     lambda a, o, d, t, m, any_hit: (a.occluded if any_hit else a.intersect)(o, d, t, m),
     static_argnames=("any_hit",),
 )
+
+
+def _single(acc, o, d, tmax, active, any_hit):
+    """The single-ray loop with array ``tmax``/``active`` always (inf / all active for None) on
+    the module's one camera: one compiled program per query kind for every test."""
+    n = len(o)
+    tm = np.full(n, np.inf, np.float32) if tmax is None else tmax
+    act = np.ones(n, bool) if active is None else active
+    return _single_jit(acc, o, d, tm, act, any_hit)
 
 
 def _assert_same_hits(h, ref):
@@ -81,7 +90,7 @@ def test_camera_rays_match_single_ray_loop_and_oracle(bunny, packet, lanes):
 
 def test_tmax_and_inactive_rays(bunny):
     V, F, acc = bunny
-    o, d = _camera(V, 32)
+    o, d = _camera(V, 37, 29)  # the camera above: its compiled loop and oracle
     rng = np.random.default_rng(0)
     ref = intersect_brute(V, F, o, d)
     bt = np.where(np.isfinite(np.asarray(ref.t)), np.asarray(ref.t), 5.0)
@@ -122,7 +131,7 @@ def test_soups_match_oracle(soup):
 
 def test_sharded_and_float64(bunny):
     V, F, acc = bunny
-    o, d = _camera(V, 24)
+    o, d = _camera(V, 37, 29)  # the camera above: its compiled single-ray loop
     h = jax.jit(lambda a, o, d: intersect_sharded(a, o, d, coherent=True))(acc, o, d)
     _assert_same_hits(h, _single(acc, o, d, None, None, False))
     with jax.enable_x64(True):
