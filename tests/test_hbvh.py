@@ -177,8 +177,11 @@ def test_empty_and_single_triangle():
         assert not np.asarray(_occluded(acc, o, d, 10.0)).any()
     V = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32)
     acc = build_accel(V, np.array([[0, 1, 2]]), kind="hbvh", lanes=64, **VARIANTS["lanes"][0])
-    h = _intersect(acc, np.array([[0, 0, 1.0]], np.float32), np.array([[0, 0, -1.0]], np.float32))
-    assert int(h.prim[0]) == 0 and float(h.t[0]) == pytest.approx(1.0)
+    # five rays like the empty queries' (same structure shapes and statics): their compiled
+    # traversal instead of one of its own
+    z1 = np.tile(np.float32([[0, 0, 1]]), (5, 1))  # from (0, 0, 1) along -z
+    h = _intersect(acc, z1, -z1)
+    assert (np.asarray(h.prim) == 0).all() and np.asarray(h.t) == pytest.approx(1.0)
 
 
 def test_bad_options():
