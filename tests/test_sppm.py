@@ -8,13 +8,11 @@ import numpy as np
 import pytest
 
 import jaxray
-from jaxray.integrators.sppm import SPPMIntegrator
+from jaxray.integrators.registry import make
 from jaxray.metrics import relmse
 from jaxray.scene.arrays import scene_arrays
 from jaxray.scene.description import IntegratorSettings
 from jaxray.scene.loading import load_scene
-
-from .helpers import sphere_cavity
 
 
 def _sppm(scene, **params):
@@ -99,24 +97,63 @@ def test_caustic_converges_towards_path_traced_reference(caustic_scene, caustic_
     assert img.max() > 2.0 * np.median(img) and ref.mean(-1).max() > 2.0 * np.median(img)
 
 
-def test_radius_update_follows_alpha_rule():
-    # One pass from N = 0 with M > 0 photons: N' = alpha M and r'^2 = r0^2 (alpha M) / M.
-    scene = sphere_cavity(albedo=0.5, emission=None, point_intensity=1.0, width=4, height=4)
+def _state_after_passes_1_and_2(scene, tmp_path):
+    """The SPPM state (dict) after the first and after the second pass of a 2-pass render, read
+    from its checkpoints, and the fresh state it started from."""
     arr, _ = scene_arrays(scene)
-    sppm = SPPMIntegrator(photons_per_pass=2048, initial_radius=0.05, alpha=0.6)
-    state = sppm.init_state(arr)
-    step = jax.jit(lambda a, k, s: sppm.render_pass(a, k, 1, s))
-    _, bad, s1 = step(arr, jax.random.key(0), state)
-    n, r, r0 = np.asarray(s1["n"]), np.asarray(s1["radius"]), np.asarray(state["radius"])
-    assert int(bad) == 0 and (n > 0).all()
-    np.testing.assert_allclose((r / r0) ** 2, 0.6, rtol=1e-5)
-    np.testing.assert_allclose(n / 0.6, np.round(n / 0.6), atol=1e-3)
-    # Second pass: r''^2 / r'^2 = (N' + alpha M) / (N' + M), in (alpha, 1).
-    _, _, s2 = step(arr, jax.random.key(1), s1)
-    ratio = (np.asarray(s2["radius"]) / r) ** 2
-    m = (np.asarray(s2["n"]) - n) / 0.6
-    np.testing.assert_allclose(ratio, (n + 0.6 * m) / (n + m), rtol=1e-4)
-    assert ((ratio > 0.6) & (ratio < 1)).all()
+    fresh = make(scene.integrator).init_state(arr)
+    treedef = jax.tree_util.tree_structure(fresh)
+    ckpt = tmp_path / "passes.ckpt.npz"
+
+    def read():
+        with np.load(ckpt) as z:
+            n = len(jax.tree_util.tree_leaves(fresh))
+            return int(z["passes"]), jax.tree_util.tree_unflatten(
+                treedef, [np.asarray(z[f"state_{i}"]) for i in range(n)]
+            )
+
+    class Stop(Exception):
+        pass
+
+    def stop(i, image, stats):
+        raise Stop
+
+    kw = {"spp": 2, "seed": 7, "progress": False, "checkpoint": ckpt, "checkpoint_every_s": 0.0}
+    with pytest.raises(Stop):
+        jaxray.render(scene, callback=stop, **kw)  # the checkpoint is saved before the callback
+    passes1, s1 = read()
+    result = jaxray.render(scene, **kw)
+    passes2, s2 = read()
+    assert (passes1, passes2) == (1, 2) and result.stats["resumed_from_pass"] == 1
+    assert result.stats["nonfinite_samples"] == 0
+    return {k: np.asarray(v) for k, v in fresh.items()}, s1, s2
+
+
+def test_radius_update_follows_alpha_rule(caustic_scene, tmp_path):
+    # Per pixel, one pass from N = 0 with M photons in the disc: M > 0 gives N' = alpha M and
+    # r'^2 = r0^2 (alpha M) / M; M = 0 leaves N and r as they were. The converging render's
+    # scene and settings (alpha the default 2/3): its compiled pass is reused, where a 4x4
+    # cavity with alpha 0.6 compiled one of its own (19.8 -> 0.4 CPU-s, one thread).
+    scene = _sppm(caustic_scene, **CAUSTIC_SPPM, guide=0.0)
+    alpha = make(scene.integrator).alpha
+    s0, s1, s2 = _state_after_passes_1_and_2(scene, tmp_path)
+    n, r, r0 = s1["n"], s1["radius"], s0["radius"]
+    got = n > 0
+    assert 0.2 < got.mean() < 1  # pixels with M > 0 and pixels with M = 0 (the background)
+    np.testing.assert_allclose((r[got] / r0[got]) ** 2, alpha, rtol=1e-5)
+    np.testing.assert_array_equal(r[~got], r0[~got])
+    np.testing.assert_allclose(n / alpha, np.round(n / alpha), atol=1e-3)
+    # Second pass: r''^2 / r'^2 = (N' + alpha M) / (N' + M), in (alpha, 1) where N', M > 0.
+    ratio = (s2["radius"] / r) ** 2
+    m = (s2["n"] - n) / alpha
+    np.testing.assert_allclose(m, np.round(m), atol=1e-3)
+    both = got & (m > 0)
+    assert both.sum() >= 10  # measured: 27 of the 256 pixels gather photons in both passes
+    some = got | (m > 0)
+    n_s, m_s = n[some], m[some]
+    np.testing.assert_allclose(ratio[some], (n_s + alpha * m_s) / (n_s + m_s), rtol=1e-4)
+    assert ((ratio[both] > alpha) & (ratio[both] < 1)).all()
+    np.testing.assert_array_equal(s2["radius"][~some], r0[~some])
 
 
 def test_interrupted_sppm_render_resumes_exactly(caustic_scene, tmp_path):
