@@ -122,7 +122,7 @@ def test_build_stats_and_layout(bunny):
 
 def test_bvh_matches_brute_on_mesh(bunny):
     V, F, bvh = bunny
-    o, d = _rays_at(V, 3000, seed=0)
+    o, d = _rays_at(V, 2999, seed=0)  # odd: test_jit_eager_fori_and_sharded_agree's rays
     h = _intersect(bvh, o, d)
     b = intersect_brute(V, F, o, d)
     assert 0.2 < float(np.mean(np.asarray(b.prim) >= 0)) < 0.95
@@ -238,7 +238,9 @@ def test_watertight_edges_and_vertices(shape):
 
 def test_jit_eager_fori_and_sharded_agree(bunny):
     V, _F, bvh = bunny
-    o, d = _rays_at(V, 777, seed=9)  # odd count: exercises padding in map_batch
+    # odd count: exercises padding in map_batch; the rays of test_bvh_matches_brute_on_mesh, so
+    # ``ref`` is its compiled traversal (777 rays of their own compiled one more)
+    o, d = _rays_at(V, 2999, seed=0)
     ref = _intersect(bvh, o, d)
     eager = intersect(bvh, jnp.asarray(o[:64]), jnp.asarray(d[:64]))
     np.testing.assert_array_equal(np.asarray(eager.prim), np.asarray(ref.prim)[:64])
