@@ -42,6 +42,14 @@ class AbstractBSDF(eqx.Module):
     def pdf(self, wo: Float[Array, "3"], wi: Float[Array, "3"]) -> Float[Array, ""]:
         """Solid-angle density of ``sample`` producing ``wi`` (zero for delta lobes)."""
 
+    def eval_pdf(
+        self, wo: Float[Array, "3"], wi: Float[Array, "3"]
+    ) -> tuple[Float[Array, "3"], Float[Array, ""]]:
+        """``(eval(wo, wi), pdf(wo, wi))`` (Mitsuba's ``eval_pdf``), what next-event estimation
+        needs. Models whose two share work (the microfacet models: half vector, ``D``, ``G1``)
+        override it."""
+        return self.eval(wo, wi), self.pdf(wo, wi)
+
     @abc.abstractmethod
     def sample(self, wo: Float[Array, "3"], u: Float[Array, " n"]) -> BSDFSample:
         """Draw ``wi`` from uniform numbers ``u`` in [0, 1).

@@ -7,13 +7,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .base import AbstractBSDF, BSDFSample, as_bool, as_float, safe_div, side_scale
-from .fresnel import fresnel_conductor, reflect
-from .microfacet import (
-    GGX,
-    AbstractMicrofacetDistribution,
-    half_vector,
-    sample_microfacet_reflection,
-)
+from .fresnel import fresnel_conductor, reflect, reflect_about
+from .microfacet import GGX, AbstractMicrofacetDistribution, half_vector
 
 #: name -> (eta RGB, k RGB), from Mitsuba 3.9.1 scalar_rgb ``conductor`` with ``material=...``.
 CONDUCTOR_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
@@ -133,26 +128,42 @@ class RoughConductor(AbstractBSDF):
         self.specular_reflectance = as_float(specular_reflectance, (3,))
         self.two_sided = as_bool(two_sided)
 
-    def _value(self, wo, wi, h):
-        """F D G / (4 cos_o)."""
+    def eval_pdf(self, wo, wi):
+        # one half vector, D and G1(wo) for both (XLA's CSE merged them across eval and pdf
+        # already); the pdf in Mitsuba's form visible_G1(wo) D / (4 wo.z)
+        s = side_scale(self.two_sided, wo)
+        wo, wi = wo * s, wi * s
+        h, okh = half_vector(wo, wi)
         d = self.distribution
-        g = d.G1(wo, h) * d.G1(wi, h)
-        f = fresnel_conductor(jnp.dot(wo, h), self.eta, self.k)
-        return self.specular_reflectance * f * safe_div(d.D(h) * g, 4.0 * wo[2])
+        ok = (wo[2] > 0) & (wi[2] > 0) & okh
+        f = self.specular_reflectance * fresnel_conductor(jnp.dot(wo, h), self.eta, self.k)
+        value = f * safe_div(d.D(h) * d.G1(wo, h) * d.G1(wi, h), 4.0 * wo[2])
+        pdf = jnp.where(ok & (jnp.dot(wo, h) > 0), d.reflection_pdf(wo, h), 0.0)
+        return jnp.where(ok, value, 0.0), pdf
 
     def eval(self, wo, wi):
-        s = side_scale(self.two_sided, wo)
-        wo, wi = wo * s, wi * s
-        h, okh = half_vector(wo, wi)
-        ok = (wo[2] > 0) & (wi[2] > 0) & okh
-        return jnp.where(ok, self._value(wo, wi, h), 0.0)
+        return self.eval_pdf(wo, wi)[0]
 
     def pdf(self, wo, wi):
-        s = side_scale(self.two_sided, wo)
-        wo, wi = wo * s, wi * s
-        h, okh = half_vector(wo, wi)
-        ok = (wo[2] > 0) & (wi[2] > 0) & okh & (jnp.dot(wo, h) > 0)
-        return jnp.where(ok, safe_div(self.distribution.pdf(wo, h), 4.0 * jnp.dot(wo, h)), 0.0)
+        return self.eval_pdf(wo, wi)[1]
 
     def sample(self, wo, u):
-        return sample_microfacet_reflection(self.distribution, self.two_sided, wo, u, self._value)
+        s = side_scale(self.two_sided, wo)
+        wo = wo * s
+        d = self.distribution
+        m = d.sample(wo, u[:2])
+        wi = reflect_about(wo, m)
+        woh = jnp.dot(wo, m)
+        pdf = d.reflection_pdf(wo, m)
+        ok = (wo[2] > 0) & (wi[2] > 0) & (woh > 0) & (pdf > 0)
+        # eval / pdf with D and 4 wo.z cancelled: ks F G1(wi) (Mitsuba's visible-normal weight)
+        # times G1(wo) / visible_G1(wo) (1 for GGX)
+        f = self.specular_reflectance * fresnel_conductor(woh, self.eta, self.k)
+        weight = f * (d.G1(wi, m) * d.masking_ratio(wo, m))
+        return BSDFSample(
+            wi=wi * s,
+            pdf=jnp.where(ok, pdf, 0.0),
+            weight=jnp.where(ok, weight, 0.0),
+            delta=jnp.asarray(False),
+            eta=jnp.ones((), wi.dtype),
+        )

@@ -161,6 +161,11 @@ class RoughDielectric(AbstractBSDF):
         m, refl, okm = self._half(wo, wi)
         return jnp.where(okm, self._value_pdf(wo, wi, m, refl)[0], 0.0)
 
+    def eval_pdf(self, wo, wi):
+        m, refl, okm = self._half(wo, wi)
+        value, pdf = self._value_pdf(wo, wi, m, refl)
+        return jnp.where(okm, value, 0.0), jnp.where(okm, pdf, 0.0)
+
     def pdf(self, wo, wi):
         m, refl, okm = self._half(wo, wi)
         return jnp.where(okm, self._value_pdf(wo, wi, m, refl)[1], 0.0)

@@ -59,6 +59,23 @@ class AbstractMicrofacetDistribution(eqx.Module):
     def pdf(self, wo: Float[Array, "3"], m: Float[Array, "3"]) -> Float[Array, ""]:
         """Solid-angle density of ``sample(wo, .)`` producing ``m``."""
 
+    def visible_G1(self, v: Float[Array, "3"], m: Float[Array, "3"]) -> Float[Array, ""]:
+        """The Smith masking in the density of visible normals (``pdf``): ``G1`` where that is
+        the exact Smith term (GGX)."""
+        return self.G1(v, m)
+
+    def masking_ratio(self, v: Float[Array, "3"], m: Float[Array, "3"]) -> Float[Array, ""]:
+        """``G1(v, m) / visible_G1(v, m)``: the factor by which a visible-normal sample's weight
+        ``F G1(wi)`` misses ``eval / pdf`` where ``eval``'s masking is not the exact one."""
+        return safe_div(self.G1(v, m), self.visible_G1(v, m))
+
+    def reflection_pdf(self, wo: Float[Array, "3"], m: Float[Array, "3"]) -> Float[Array, ""]:
+        """Solid-angle density of ``wo`` reflected about a normal drawn by ``sample``:
+        ``pdf(wo, m) / (4 wo.m) = visible_G1(wo, m) D(m) / (4 wo.z)`` (Mitsuba's form, with no
+        ``wo.m`` to multiply and divide); 0 where ``wo.m <= 0`` (the masking's guard). The
+        caller masks ``wo.z <= 0``."""
+        return safe_div(self.visible_G1(wo, m) * self.D(m), 4.0 * wo[2])
+
     def _g1_guard(self, v, m, g):
         g = jnp.where(v[0] * v[0] + v[1] * v[1] == 0, 1.0, g)
         return jnp.where(jnp.dot(v, m) * v[2] <= 0, 0.0, g)
@@ -112,6 +129,9 @@ class Beckmann(AbstractMicrofacetDistribution):
         g = jnp.where(live, g, jnp.where(t2a2 == 0, 1.0, 0.0))
         g = jnp.where(v[2] == 0, 0.0, g)
         return self._g1_guard(v, m, g)
+
+    def visible_G1(self, v, m):
+        return self._g1_exact(v, m)
 
     def sample(self, wo, u):
         # Heitz & d'Eon 2014 (stretch, sample the slopes of alpha = 1, unstretch) with Jakob's
@@ -192,10 +212,19 @@ class GGX(AbstractMicrofacetDistribution):
         return jnp.where((m[2] > 0) & (d * m[2] > 1e-20), d, 0.0)
 
     def G1(self, v, m):
-        t2a2, _ = self._tan2_alpha2(v)
-        g = 2.0 / (1.0 + jnp.sqrt(1.0 + t2a2))
-        g = jnp.where(v[2] == 0, 0.0, g)
+        # 2 / (1 + sqrt(1 + alpha^2 tan^2)) multiplied through by |cos|: no tan^2 to divide out
+        # (nor its overflow at grazing v); 0 at v.z = 0
+        a = self._a()
+        z2 = v[2] * v[2]
+        r2 = z2 + (a * v[0]) ** 2 + (a * v[1]) ** 2
+        live = r2 > 0
+        cz = jnp.abs(v[2])
+        g = 2.0 * cz / (cz + jnp.sqrt(jnp.where(live, r2, 1.0)))
+        g = jnp.where(live & (v[2] != 0), g, 0.0)
         return self._g1_guard(v, m, g)
+
+    def masking_ratio(self, v, m):
+        return jnp.ones((), v.dtype)
 
     def sample(self, wo, u):
         a = self._a()
