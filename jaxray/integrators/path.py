@@ -325,8 +325,7 @@ def _shade(scene, p, ng, wo, mat, u, extent):
     wl, li, pdf_l, ok_l, target = _sample_light(scene, p, u[0:3])
     dl = normalize(wl)
     dl_l = to_local(dl, s, tt, ng)
-    f = _dispatch(kind, tables, "eval", wo_l, dl_l)
-    pdf_b = _dispatch(kind, tables, "pdf", wo_l, dl_l)
+    f, pdf_b = _dispatch(kind, tables, "eval_pdf", wo_l, dl_l)
     w_l = jnp.where(pdf_l > 0, _mis(pdf_l, pdf_b), 1.0)
     contrib = f * li * w_l
     so = offset_origin(p, ng, dl, extent)
