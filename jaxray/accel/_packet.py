@@ -38,7 +38,9 @@ from ._traverse import (
     compact_slots,
     leaf_code,
     materialise,
+    new_stack,
     pop,
+    push,
 )
 
 
@@ -46,7 +48,7 @@ class _Packets(NamedTuple):
     pid: jax.Array  # (P,) packet index, -1 idle
     cur: jax.Array  # (P,) node ref: >=0 inner, <0 leaf, == n_inner done
     sp: jax.Array  # (P,)
-    stack: jax.Array  # (P, S)
+    stack: jax.Array  # (P * (S + 1),) flat (``_traverse.push``)
     o: tuple  # 3 x (P, M)
     inv_d: tuple  # 3 x (P, M)
     k: tuple  # 3 x (P, M)
@@ -97,7 +99,6 @@ def traverse_packets(
     # leaf slots: a quarter of the packets (P/2 and P/8 measured slower, coherent bunny rays)
     K = int(min(P, max(1, P // 4)))
     KR = int(min(P, 2 * K))
-    lane_ix = jnp.arange(P)
     leaf_mask = (1 << bvh.leaf_bits) - 1
     nodes, tris = bvh.nodes, bvh.tris
     scale = far_scale(dt)
@@ -125,10 +126,9 @@ def traverse_packets(
         both = ha & hb
         near = jnp.where(a_first, refs[:, 0], refs[:, 1])
         far = jnp.where(a_first, refs[:, 1], refs[:, 0])
-        stack = ln.stack.at[lane_ix, jnp.where(both, ln.sp, S)].set(far, mode="drop")
         nxt = jnp.where(both, near, jnp.where(ha, refs[:, 0], refs[:, 1]))
         none = is_inner & ~(ha | hb)
-        ln = ln._replace(stack=stack, sp=ln.sp + both, cur=jnp.where(ha | hb, nxt, ln.cur))
+        ln = push(ln, both, far)._replace(cur=jnp.where(ha | hb, nxt, ln.cur))
         return pop(ln, none, DONE)
 
     def leaf_phase(ln: _Packets):
@@ -250,7 +250,7 @@ def traverse_packets(
         pid=jnp.full((P,), -1, jnp.int32),
         cur=jnp.full((P,), DONE, idt),
         sp=jnp.zeros((P,), jnp.int32),
-        stack=jnp.zeros((P, S), idt),
+        stack=new_stack(P, S, idt),
         o=(zf, zf, zf),
         inv_d=(zf + 1, zf + 1, zf + 1),
         k=(jnp.zeros((P, M), jnp.int32),) * 3,

@@ -5,9 +5,10 @@ fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
 
 1. **leaf phase**: lanes sitting at a leaf are compacted (prefix sum + scatter) into ``K`` slots
    (``leaf_lanes``, default lanes/8; measured: only ~5-15% of lanes are at a leaf in a step) and test
-   their ``leaf_size`` triangles (unrolled, watertight); then they pop their stack. Lanes beyond
-   ``K`` keep their leaf; when they would fill half the slots, a second leaf phase tests them in
-   the same step.
+   their ``leaf_size`` triangles (unrolled, watertight; each slot's leaf one contiguous
+   ``(leaf_size, 10)`` block of ``tris``, one gather index per slot); then they pop their stack
+   on their K slots (``pop_slots``). Lanes beyond ``K`` keep their leaf; when they would fill
+   half the slots, a second leaf phase tests them in the same step.
 2. **refill**: finished lanes write their result (one row scatter by ray id) and up to ``2K`` of
    them take the next rays from the queue (prefix sum). The queue holds only the active rays
    (stable O(R) compaction), so inactive rays cost no traversal work. For closest hits a lane's
@@ -16,6 +17,11 @@ fixed pool of ``lanes`` (static) runs ONE ``lax.while_loop``; every step
 3. **node phase** (``node_steps`` times, default 2): lanes at an inner node gather its 64-byte row
    (both children's boxes + refs), test both boxes; both hit -> go near, push far; one -> go there;
    none -> pop.
+
+The lanes' stacks are ONE flat ``(P * (S + 1),)`` array (lane ``i``'s entries at
+``i * (S + 1) + [0, S]``): a push is one unconditional 1-D scatter at every lane's ``sp`` (lanes
+that do not push write above their top, never read), a pop one 1-D gather whose result is
+materialised (``push``, ``pop``).
 
 When the queue is empty and at most a quarter of the lanes still hold a ray, those lanes are
 compacted into a pool a quarter the size, which runs the same steps to the end (the drain).
@@ -85,7 +91,7 @@ class _Lanes(NamedTuple):
     rid: jax.Array  # (P,) ray index, -1 idle
     cur: jax.Array  # (P,) node ref: >=0 inner, <0 leaf, == n_inner done
     sp: jax.Array  # (P,)
-    stack: jax.Array  # (P, S)
+    stack: jax.Array  # (P * (S + 1),) flat: lane i's entries at i * (S + 1) + [0, S]; see ``push``
     # the ray fields set at refill: o (0-2), inv_d (3-5), the frame's axis permutation k as
     # floats (6-8), its shear s (9-11), tmax (12); see ``_ray_put`` / ``_ray_slots`` for the
     # two layouts
@@ -241,15 +247,15 @@ def traverse(
         # element on XLA:CPU, so leaf lanes are compacted into K slots (static) first; lanes that
         # do not get a slot keep their leaf for the next step.
         P = ln.rid.shape[0]
-        slot_lane, sel, n_sel = compact_slots(ln.cur < 0, K)
+        slot_lane, _, n_sel, n_leaf = compact_slots_total(ln.cur < 0, K)
         live = jnp.arange(K) < n_sel
         g = lambda a: a.at[slot_lane].get(mode="promise_in_bounds")
         cur = g(ln.cur)
         code = jnp.where(live, leaf_code(cur, dt), 0)
         start = code >> bvh.leaf_bits
         count = (code & leaf_mask) + 1
-        rows = start[:, None] + jnp.arange(L)
-        blk = tris.at[rows].get(mode="promise_in_bounds")  # (K, L, 10)
+        # one (L, 10) block per slot: ``tris`` has leaf_size spare rows at the end
+        blk = jax.vmap(lambda r: lax.dynamic_slice(tris, (r, 0), (L, tris.shape[1])))(start)
         pid = lax.bitcast_convert_type(blk[..., 9], idt)
         ray = _ray_slots(ln.ray, slot_lane)
         o, k, sv, tmx = ray[0:3], ray[6:9], ray[9:12], ray[12]
@@ -261,10 +267,10 @@ def traverse(
             for jj in range(L):
                 ok, t, _, _ = triangle_distance_soa(o, k, sv, [blk[:, jj, c] for c in range(9)])
                 found_k = found_k | (ok & (t < tmx) & (jj < count) & live)
-            found = jnp.zeros((P,), bool).at[back].set(found_k, mode="drop")
-            ln = ln._replace(prim=jnp.where(found, 0, ln.prim))
-            ln = pop(ln, sel & ~found, DONE)
-            return ln._replace(cur=jnp.where(found, DONE, ln.cur))
+            found_k = materialise(found_k)  # two consumers: the L tests run once
+            ln = ln._replace(prim=ln.prim.at[jnp.where(found_k, back, P)].set(0, mode="drop"))
+            ln, cur_k = pop_slots(ln, slot_lane, back, DONE, found_k)
+            return ln, n_leaf - n_sel + jnp.sum((cur_k < 0) & live, dtype=jnp.int32)
         tb = g(ln.tbest)
         tmin = jnp.full((K,), jnp.inf, dt)
         pmin = jnp.full((K,), BIG, idt)
@@ -296,7 +302,9 @@ def traverse(
             prim=ln.prim.at[bidx].set(pmin, mode="drop"),
             row=ln.row.at[bidx].set(rmin, mode="drop"),
         )
-        return pop(ln, sel, DONE)
+        ln, cur_k = pop_slots(ln, slot_lane, back, DONE)
+        # lanes left at a leaf: those without a slot and those that popped onto one (a K-sum)
+        return ln, n_leaf - n_sel + jnp.sum((cur_k < 0) & live, dtype=jnp.int32)
 
     def refill(st: _State, KR: int):
         ln = st.lanes
@@ -362,12 +370,13 @@ def traverse(
             # bunny -11%).
             # A while loop, so the leaf test is compiled once.
             def again(c, K=K):
-                i, ln = c
-                waiting = jnp.sum(ln.cur < 0, dtype=jnp.int32)
+                i, _, waiting = c
                 return (i == 0) | ((i == 1) & (waiting >= (K + 1) // 2))
 
             lanes = lax.while_loop(
-                again, lambda c, K=K: (c[0] + 1, leaf_phase(c[1], K)), (jnp.int32(0), st.lanes)
+                again,
+                lambda c, K=K: (c[0] + 1, *leaf_phase(c[1], K)),
+                (jnp.int32(0), st.lanes, jnp.int32(0)),
             )[1]
             st = st._replace(lanes=lanes)
             st = refill(st, KR)
@@ -384,7 +393,7 @@ def traverse(
         rid=jnp.full((P,), -1, jnp.int32),
         cur=jnp.full((P,), DONE, idt),
         sp=jnp.zeros((P,), jnp.int32),
-        stack=jnp.zeros((P, S), idt),
+        stack=new_stack(P, S, idt),
         ray=ray0 if not any_hit else tuple(ray0[:, c] for c in range(13)),
         tbest=zf,
         prim=jnp.full((P,), BIG, idt),
@@ -407,7 +416,9 @@ def traverse(
     if P2 < P:  # the drain: the (<= P2) live lanes, compacted, in a pool of P2
         src, _, n_keep = compact_slots(st.lanes.rid >= 0, P2)
         idle = jnp.arange(P2) >= n_keep
-        ln = jax.tree.map(lambda a: a.at[src].get(mode="promise_in_bounds"), st.lanes)
+        rows = st.lanes._replace(stack=st.lanes.stack.reshape(P, S + 1))
+        ln = jax.tree.map(lambda a: a.at[src].get(mode="promise_in_bounds"), rows)
+        ln = ln._replace(stack=ln.stack.reshape(-1))
         ln = ln._replace(rid=jnp.where(idle, -1, ln.rid), cur=jnp.where(idle, DONE, ln.cur))
         K2 = max(1, K * P2 // P)
         st = lax.while_loop(
@@ -425,14 +436,21 @@ def compact_slots(mask, n_slots: int, limit=None):
     """The first lanes of ``mask`` in ``n_slots`` slots (a prefix sum and one scatter):
     ``(slot_lane, taken, n)``, the lane of each slot (0 past ``n``), the lanes that got one, and
     ``n = min(mask.sum(), limit)`` (``limit`` defaults to ``n_slots``)."""
+    return compact_slots_total(mask, n_slots, limit)[:3]
+
+
+def compact_slots_total(mask, n_slots: int, limit=None):
+    """``compact_slots`` and ``mask.sum()``, read off the prefix sum (a reduction over the lanes
+    runs as scalar code on XLA:CPU)."""
     rank = prefix_count(mask) - 1
-    n = jnp.minimum(jnp.sum(mask, dtype=jnp.int32), n_slots if limit is None else limit)
+    total = rank[-1] + 1
+    n = jnp.minimum(total, n_slots if limit is None else limit)
     taken = mask & (rank < n)
     lanes = jnp.arange(mask.shape[0], dtype=jnp.int32)
     slot_lane = (
         jnp.zeros((n_slots,), jnp.int32).at[jnp.where(taken, rank, n_slots)].set(lanes, mode="drop")
     )
-    return slot_lane, taken, n
+    return slot_lane, taken, n, total
 
 
 def prefix_count(mask):
@@ -477,12 +495,53 @@ def active_first(act):
     return jnp.zeros((R,), jnp.int32).at[pos].set(jnp.arange(R, dtype=jnp.int32)), n_active
 
 
-def pop(ln: _Lanes, mask, done):
-    """Lanes in ``mask`` continue at their stack top, or are ``done`` when the stack is empty."""
+def new_stack(P: int, S: int, idt):
+    """An empty stack for ``P`` lanes of depth ``S``: one flat (P * (S + 1),) array (see ``push``)."""
+    return jnp.zeros((P * (S + 1),), idt)
+
+
+def push(ln, mask, value):
+    """Lanes in ``mask`` push ``value``. Every lane writes ``value`` at its slot ``sp`` (one 1-D
+    scatter with in-bounds, unique indices, no masking): lanes not in ``mask`` write above their
+    top, which is never read (a pop reads below ``sp``), and the spare column S keeps the write of
+    a full lane in its own row."""
+    P = ln.sp.shape[0]
+    S1 = ln.stack.shape[0] // P
+    idx = jnp.arange(P, dtype=jnp.int32) * S1 + ln.sp
+    stack = ln.stack.at[idx].set(value, mode="promise_in_bounds", unique_indices=True)
+    return ln._replace(stack=stack, sp=ln.sp + mask.astype(jnp.int32))
+
+
+def pop(ln, mask, done):
+    """Lanes in ``mask`` continue at their stack top, or are ``done`` when the stack is empty.
+    The gathered top is materialised: fused into the node phase's select chain, the gather made
+    that chain ~5x slower (16 -> 3 us per node phase, profiled); with the flat stack, 0.93x the
+    time of closest-hit and shadow queries (bunny, one thread, CPU time, same run; the flat
+    stack alone: 1.0x)."""
+    P = ln.sp.shape[0]
+    S1 = ln.stack.shape[0] // P
     has = ln.sp > 0
-    top = jnp.take_along_axis(ln.stack, jnp.maximum(ln.sp - 1, 0)[:, None], 1)[:, 0]
+    idx = jnp.arange(P, dtype=jnp.int32) * S1 + jnp.maximum(ln.sp - 1, 0)
+    top = materialise(ln.stack.at[idx].get(mode="promise_in_bounds"))
     cur = jnp.where(mask, jnp.where(has, top, done), ln.cur)
     return ln._replace(cur=cur, sp=jnp.where(mask & has, ln.sp - 1, ln.sp))
+
+
+def pop_slots(ln, slot_lane, back, done, finished=None):
+    """``pop`` of the K lanes ``slot_lane`` (written back at ``back``; P = dropped): the leaf
+    phase's lanes pop on their K slots (two K-gathers and two K-scatters) instead of every lane
+    (a P-gather and P-wide selects). ``finished`` (K,) slots are ``done`` at once."""
+    P = ln.sp.shape[0]
+    S1 = ln.stack.shape[0] // P
+    sp = ln.sp.at[slot_lane].get(mode="promise_in_bounds")
+    top = ln.stack.at[slot_lane * S1 + jnp.maximum(sp - 1, 0)].get(mode="promise_in_bounds")
+    has = sp > 0 if finished is None else (sp > 0) & ~finished
+    cur = jnp.where(has, top, done)
+    ln = ln._replace(
+        cur=ln.cur.at[back].set(cur, mode="drop"),
+        sp=ln.sp.at[back].set(jnp.maximum(sp - 1, 0), mode="drop"),
+    )
+    return ln, cur
 
 
 def box_children(rec, ln: _Lanes, ctx: NodeCtx):
@@ -497,11 +556,19 @@ def box_children(rec, ln: _Lanes, ctx: NodeCtx):
 def binary_node_phase(ln: _Lanes, ctx: NodeCtx, child_test=box_children):
     """Lanes at an inner node gather its row and test both children (``child_test(rec, ln, ctx)``,
     refs in cols 12-13): both hit -> go near, push far; one -> go there; none -> pop."""
-    n_inner, lane_ix, S, idt = ctx.n_inner, ctx.lane_ix, ctx.stack_size, ctx.idt
+    n_inner, lane_ix, idt = ctx.n_inner, ctx.lane_ix, ctx.idt
     P = lane_ix.shape[0]
     is_inner = (ln.cur >= 0) & (ln.cur < n_inner)
     nidx = jnp.where(is_inner, ln.cur, 0)
-    rec = ctx.nodes.at[nidx].get(mode="promise_in_bounds")  # (P, 16): one contiguous row
+    # one contiguous row per lane; the BVH's cols 14-15 are padding and are not gathered
+    # (measured 0.94-0.97x the time of its closest-hit and shadow queries)
+    C = 14 if child_test is box_children else ctx.nodes.shape[1]
+    dims = lax.GatherDimensionNumbers(
+        offset_dims=(1,), collapsed_slice_dims=(0,), start_index_map=(0,)
+    )
+    rec = lax.gather(
+        ctx.nodes, nidx[:, None], dims, (1, C), mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS
+    )
     refs = lax.bitcast_convert_type(rec[:, 12:14], idt)
     hit_a, tn_a, hit_b, tn_b = child_test(rec, ln, ctx)
     # one decision per lane (0 none, 1 a, 2 b, 3 both a first, 4 both b first), materialised
@@ -513,19 +580,11 @@ def binary_node_phase(ln: _Lanes, ctx: NodeCtx, child_test=box_children):
     )
     code = jnp.where(is_inner, code, 0).astype(jnp.int32)
     code = jnp.zeros((P + 1,), jnp.int32).at[lane_ix].set(code)[:P]
-    hit_a = (code == 1) | (code == 3) | (code == 4)
-    hit_b = (code == 2) | (code >= 3)
-    a_first = code != 4
-    near = jnp.where(a_first, refs[:, 0], refs[:, 1])
-    far = jnp.where(a_first, refs[:, 1], refs[:, 0])
-    both = code >= 3
-    push = both
-    stack = ln.stack.at[lane_ix, jnp.where(push, ln.sp, S)].set(far, mode="drop")
-    one = jnp.where(hit_a, refs[:, 0], refs[:, 1])
-    nxt = jnp.where(both, near, one)
-    none = is_inner & ~(hit_a | hit_b)
-    ln = ln._replace(stack=stack, sp=ln.sp + push, cur=jnp.where(is_inner & ~none, nxt, ln.cur))
-    return pop(ln, none, n_inner)
+    go_b = (code == 2) | (code == 4)
+    nxt = jnp.where(go_b, refs[:, 1], refs[:, 0])
+    far = jnp.where(go_b, refs[:, 0], refs[:, 1])  # pushed when both were hit
+    ln = push(ln, code >= 3, far)._replace(cur=jnp.where(code > 0, nxt, ln.cur))
+    return pop(ln, is_inner & (code == 0), n_inner)
 
 
 def wide_node_phase(ln: _Lanes, ctx: NodeCtx):
@@ -557,14 +616,16 @@ def wide_node_phase(ln: _Lanes, ctx: NodeCtx):
     n_hit = sum((k < jnp.inf).astype(jnp.int32) for k in ks)
     # push sorted children n_hit-1 .. 1 at sp, sp+1, ... (entry i holds child n_hit-1-i) in
     # one scatter; entries past n_hit-1 go to the out-of-range column S and are dropped
-    push, col = [], []
+    pushed_refs, col = [], []
     for i in range(W - 1):
         child = rs[W - 1]
         for j in range(W - 2, 0, -1):
             child = jnp.where(n_hit - 1 - i == j, rs[j], child)
-        push.append(child)
-        col.append(jnp.where(is_inner & (i < n_hit - 1), ln.sp + i, S))
-    stack = ln.stack.at[lane_ix[:, None], jnp.stack(col, -1)].set(jnp.stack(push, -1), mode="drop")
+        pushed_refs.append(child)
+        col.append(jnp.where(is_inner & (i < n_hit - 1), ln.sp + i, S + 1))
+    S1 = ln.stack.shape[0] // P  # the flat stack as (P, S + 1) rows; column S + 1 is dropped
+    stack = ln.stack.reshape(P, S1).at[lane_ix[:, None], jnp.stack(col, -1)]
+    stack = stack.set(jnp.stack(pushed_refs, -1), mode="drop").reshape(-1)
     pushed = jnp.where(is_inner, jnp.maximum(n_hit - 1, 0), 0)
     none = is_inner & (n_hit == 0)
     ln = ln._replace(
