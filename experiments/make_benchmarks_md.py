@@ -464,14 +464,39 @@ def _radii_table(radii) -> list[str]:
         "`_corrected`: the boundary-corrected estimator (kernel mass on the surface, "
         f"{a.get('support_directions', 0)} tangent directions), applied to the heuristics "
         "too; the per-pixel oracle picks every pixel's best radius (the best of the box and "
-        "Gaussian kernels, plain or corrected), a bound on any radius model.",
+        "Gaussian kernels, plain or corrected) on the evaluation sets themselves, so it also "
+        "selects their noise (cross-validated below).",
         "",
         _table(rows, [(k, k) for k in rows[0]]),
         "",
     ]
 
 
-def cone_fit_section(studies: dict, timing) -> str:
+def _covariates_lines(cov) -> list[str]:
+    """What predicts the per-pixel oracle radius (`cone_fit.py --parts covariates`)."""
+    lines = []
+    for c in cov["covariates"]:
+        cv = c["oracle_cross_validated"]["held_out"]
+        ls = c["least_squares"]["all_unweighted"]
+        lines.append(
+            f"- {c['photons']:,} photons: the oracle chosen on half of the held-out photon sets "
+            f"and scored on the other half is {cv['free_vs_global']:.2f}x the best global "
+            f"radius's MSE (within 2x of it {cv['within_2x_vs_global']:.2f}x, on 3x3 "
+            f"neighbourhoods {cv['smoothed_3x3_vs_global']:.2f}x), against "
+            f"{cv['in_sample_vs_global']:.2f}x scored on the half it was chosen on; least "
+            f"squares of the oracle log radius on {len(ls['covariates'])} covariates: R² "
+            f"{ls['r2_train']:.2f} on the training pixels, {ls['r2_held_out']:.2f} held out."
+        )
+    return [
+        "Per-pixel oracle, cross-validated (`python experiments/cone_fit.py --parts covariates "
+        "...`, results/cone_radius_covariates.json):",
+        "",
+        *lines,
+        "",
+    ]
+
+
+def cone_fit_section(studies: dict, timing, covariates=None) -> str:
     out = [
         "## Cone estimator: fitted radius vs the best heuristic on held-out views",
         "",
@@ -482,6 +507,8 @@ def cone_fit_section(studies: dict, timing) -> str:
     ]
     for r in studies.values():
         out += _radii_table(r)
+    if covariates is not None:
+        out += _covariates_lines(covariates)
     if timing is not None:
         t = timing["timing"]
         g = t["gradient_memory"]
@@ -500,8 +527,16 @@ def cone_fit_section(studies: dict, timing) -> str:
     return "\n".join(out)
 
 
-#: The cone-radius studies shown, in order: 16² views, 32² views, 16² with k = 512 neighbours.
-RADII_STUDIES = ("cone_fit_radii.json", "cone_fit_radii_32.json", "cone_fit_radii_k512.json")
+#: The cone-radius studies shown, in order: 16² views, 32² views, 16² with k = 512 neighbours,
+#: then the same three with the covariate model's columns (and the global and curvature fits).
+RADII_STUDIES = (
+    "cone_fit_radii.json",
+    "cone_fit_radii_32.json",
+    "cone_fit_radii_k512.json",
+    "cone_fit_radii_covariate.json",
+    "cone_fit_radii_covariate_32.json",
+    "cone_fit_radii_covariate_k512.json",
+)
 
 SECTIONS = [
     ("traversal.json", traversal_section),
@@ -542,7 +577,7 @@ def main(argv=None) -> int:
     studies = {name: r for name in RADII_STUDIES if (r := _load(name)) is not None}
     timing = _load("cone_fit_timing.json")
     if studies or timing is not None:
-        parts += ["", cone_fit_section(studies, timing)]
+        parts += ["", cone_fit_section(studies, timing, _load("cone_radius_covariates.json"))]
     from jaxray.io import atomic_path
 
     with atomic_path(ROOT / "BENCHMARKS.md") as tmp:
