@@ -66,15 +66,17 @@ def smooth_case(request):
 @pytest.fixture(scope="module")
 def smooth_gradient(smooth_case):
     """Mean radiance, non-finite count and reverse-mode gradient, computed once under
-    ``jax_debug_nans`` (one compiled program for the two tests below)."""
+    ``jax_debug_nans``, and the compiled program (value and gradient) that computed them: the
+    two tests below use it and compile nothing else."""
     r0, f = smooth_case
+    value_and_grad = jax.jit(jax.value_and_grad(f, has_aux=True))
     with debug_nans():
-        (value, bad), grad = jax.jit(jax.value_and_grad(f, has_aux=True))(r0)
-    return value, bad, np.asarray(grad)
+        (value, bad), grad = value_and_grad(r0)
+    return value, bad, np.asarray(grad), value_and_grad
 
 
 def test_gradient_is_finite_under_debug_nans(smooth_gradient):
-    value, bad, grad = smooth_gradient
+    value, bad, grad, _ = smooth_gradient
     assert int(bad) == 0 and np.isfinite(float(value)) and float(value) > 0
     assert np.all(np.isfinite(grad))
     # the box and the walls reflect visible light: positive gradient for each of their channels
@@ -82,12 +84,16 @@ def test_gradient_is_finite_under_debug_nans(smooth_gradient):
 
 
 def test_gradient_matches_central_finite_difference(smooth_case, smooth_gradient):
-    r0, f = smooth_case
-    grad = smooth_gradient[2]
+    # The values come from the fixture's compiled value-and-gradient program (under debug_nans,
+    # as it was compiled): a vmapped forward program of its own cost 9.5 / 11.0 CPU-s (16 / auto
+    # lanes, one thread; now 0.1 / 0.7).
+    r0, _ = smooth_case
+    grad, value_and_grad = smooth_gradient[2], smooth_gradient[3]
     h = 1e-3
     eye = jnp.eye(r0.size, dtype=r0.dtype).reshape(r0.size, *r0.shape) * h
-    value = jax.jit(jax.vmap(lambda e: f(r0 + e)[0]))
-    fd = np.asarray((value(eye) - value(-eye)) / (2 * h)).reshape(r0.shape)
+    with debug_nans():
+        value = lambda e: np.float64(value_and_grad(r0 + e)[0][0])
+        fd = np.array([(value(e) - value(-e)) / (2 * h) for e in eye]).reshape(r0.shape)
     np.testing.assert_allclose(grad, fd, rtol=0.02, atol=0.01 * np.abs(fd).max())
 
 
