@@ -35,7 +35,7 @@ INTEGRATORS: dict[str, str] = {
 
 def integrator_class(name: str):
     module, cls = INTEGRATORS[name].split(":")
-    return getattr(importlib.import_module(f"jaxray.integrators.{module}"), cls)
+    return getattr(importlib.import_module(f".{module}", __package__), cls)
 
 
 def make(settings, source: str = "<memory>", **overrides):
