@@ -4,6 +4,8 @@ The oracles: numerical quadrature (normalisation), a constant-density photon lat
 irradiance is known exactly), float64 central differences (gradients), and a reference rendered at
 a known radius from the same photons (the fit must recover the radius)."""
 
+import json
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -34,6 +36,7 @@ from jaxray.cones.estimate import (
 from jaxray.cones.fit import fit_radius, model_for, truncated_fraction
 from jaxray.cones.kernels import KERNELS, R_MIN, SUPPORT_MIN, evaluate, support_fraction
 from jaxray.geometry.frame import coordinate_system
+from jaxray.integrators.cone import ConeIntegrator
 from jaxray.photons.visible import VisiblePoints
 from jaxray.scene.arrays import scene_arrays
 from jaxray.scene.description import Camera, Material, Scene, Shape
@@ -709,6 +712,35 @@ def test_covariate_radius_finite_and_loads_from_params():
         CovariateRadius.initial([prob], ("log_f", "colour"))
     with pytest.raises(ConfigError):
         radius_model(dict(m.describe(), names=["log_f"]), 1)
+
+
+def _covariate_file(tmp_path, num_maps):
+    """A covariate model on the blob problem (``num_maps`` radii, nonzero weights), saved as a
+    fit result's params: (problem, model, file)."""
+    prob = _curvature_problem(np.float32)
+    model = CovariateRadius.initial([prob], num_maps=num_maps)
+    model = eqx.tree_at(lambda m: (m.log_radius, m.weights), model, (
+        jnp.log(jnp.asarray([0.5, 0.8][:num_maps], jnp.float32)),
+        jnp.linspace(-0.3, 0.3, len(COVARIATES), dtype=jnp.float32)))
+    f = tmp_path / "fit.json"
+    f.write_text(json.dumps({"params": dict(model.describe(), kernel="gaussian", shape=4.0)}))
+    return prob, model, f
+
+
+def test_two_map_covariate_fit_loads_in_the_cone_integrator(tmp_path):
+    """A covariate fit with two radii (``maps: caustic_global``) loads in ``integrator: cone``
+    (it was checked against one map), whose model then gives each map the file's radii; with
+    ``maps: single`` its two radii are an error."""
+    prob, model, f = _covariate_file(tmp_path, 2)
+    integ = ConeIntegrator(radius_file=str(f), maps="caustic_global")
+    got = integ.pilot_model()
+    assert integ.radius_model == "covariate" and len(integ.radius) == 2
+    for i in range(2):
+        np.testing.assert_allclose(got.radius_from_gather(i, prob.maps[0], prob.support),
+                                   model.radius_from_gather(i, prob.maps[0], prob.support),
+                                   rtol=1e-6)
+    with pytest.raises(ValueError, match="radius has 2 values"):
+        ConeIntegrator(radius_file=str(f))
 
 
 def _edge_problem(seed, n=20000, q=256, radius=0.3, k=1024, grad=5.0):

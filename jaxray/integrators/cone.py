@@ -40,7 +40,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._errors import ConfigError, SceneError
+from .._errors import SceneError
 from ..cones.estimate import (
     CURVATURE_FLOOR,
     LEPSKI_STEPS,
@@ -152,9 +152,9 @@ class ConeIntegrator(eqx.Module):
                 except (KeyError, TypeError, ValueError) as e:
                     raise SceneError(f"{radius_file}: lepski model params: {e}") from None
             if radius_model == "covariate":
-                try:
-                    radius_model_from_spec(spec, 1)
-                except ConfigError as e:
+                try:  # with the file's own map count (one radius per map)
+                    radius_model_from_spec(spec, len(_floats(spec["radius"], "radius")))
+                except ValueError as e:
                     raise SceneError(f"{radius_file}: covariate model params: {e}") from None
                 cov = json.dumps({k: spec[k] for k in ("names", "weights", "mu", "sd")}
                                  | {"pilot_shape": spec.get("pilot_shape", 4.0)}, sort_keys=True)
@@ -219,6 +219,29 @@ class ConeIntegrator(eqx.Module):
         given = self.radius if len(self.radius) == self._n_maps() else self.radius * self._n_maps()
         return jnp.stack([jnp.where(g > 0, g, h * bsphere) for g, h in zip(given, heur, strict=True)])
 
+    def pilot_model(self, dtype=jnp.float32):
+        """The curvature, Lepski or covariate model the passes render with (one radius per
+        map: the configured or fitted factors ``exp(theta_m)``)."""
+        n = self._n_maps()
+        default = 2.0 ** (-1 / 6) if self.radius_model == "curvature" else 1.0
+        theta = jnp.log(jnp.asarray([g if g > 0 else default for g in (
+            self.radius if len(self.radius) == n else self.radius * n)], dtype))
+        if self.radius_model == "curvature":
+            vpow, cpow, floor, epow, pilot_shape = self.curvature
+            return CurvatureRadius(theta, jnp.asarray(vpow, dtype), jnp.asarray(cpow, dtype),
+                                   jnp.log(jnp.asarray(floor, dtype)), jnp.asarray(epow, dtype),
+                                   pilot_shape=pilot_shape)
+        if self.radius_model == "covariate":
+            model = radius_model_from_spec(
+                dict(json.loads(self.covariate), model="covariate", radius=1.0), n)
+            return eqx.tree_at(lambda m: m.log_radius, model, theta)
+        if self.radius_model == "lepski":
+            gamma, power, epow, steps, tau, pilot_shape = self.lepski
+            return LepskiRadius(theta, jnp.log(jnp.asarray(gamma, dtype)),
+                                jnp.asarray(power, dtype), jnp.asarray(epow, dtype),
+                                steps=steps, tau=tau, pilot_shape=pilot_shape)
+        raise ValueError(f"radius_model {self.radius_model!r} has no pilot model")
+
     def render_pass(self, scene: SceneArrays, key, spp: int):
         k_photons, k_view = jax.random.split(key)
         photons = trace_photons(scene, key=k_photons, num_photons=self.num_photons,
@@ -241,24 +264,7 @@ class ConeIntegrator(eqx.Module):
             if self.support_directions > 0:  # the pilot is boundary corrected too (as in a fit)
                 support = support_distances(scene, vp, R, directions=self.support_directions,
                                             cos_min=self.cos_min)
-            default = 2.0 ** (-1 / 6) if self.radius_model == "curvature" else 1.0
-            theta = jnp.log(jnp.asarray([g if g > 0 else default for g in (
-                self.radius if len(self.radius) == n else self.radius * n)], r.dtype))
-            if self.radius_model == "curvature":
-                vpow, cpow, floor, epow, pilot_shape = self.curvature
-                model = CurvatureRadius(theta, jnp.asarray(vpow, r.dtype),
-                                        jnp.asarray(cpow, r.dtype),
-                                        jnp.log(jnp.asarray(floor, r.dtype)),
-                                        jnp.asarray(epow, r.dtype), pilot_shape=pilot_shape)
-            elif self.radius_model == "covariate":
-                model = radius_model_from_spec(
-                    dict(json.loads(self.covariate), model="covariate", radius=1.0), n)
-                model = eqx.tree_at(lambda m: m.log_radius, model, theta)
-            else:
-                gamma, power, epow, steps, tau, pilot_shape = self.lepski
-                model = LepskiRadius(theta, jnp.log(jnp.asarray(gamma, r.dtype)),
-                                     jnp.asarray(power, r.dtype), jnp.asarray(epow, r.dtype),
-                                     steps=steps, tau=tau, pilot_shape=pilot_shape)
+            model = self.pilot_model(r.dtype)
         for i, member in enumerate(members):
             if pilot:
                 mp = gather_map(scene, vp, photons, member, gather_radius=R, k=self.pilot_k,
