@@ -308,7 +308,7 @@ def radius_study(args, out):
                 if args.fits and name not in args.fits:
                     continue
                 if model == "covariate":  # standardised over the training problems
-                    model = CovariateRadius.initial(fp, args.covariates)
+                    model = CovariateRadius.initial(fp, args.covariates, num_photons=n)
                 res = fit_radius(fp, fit_r, model=model, weights=fit_w, fit_shape=fit_shape,
                                  max_steps=args.max_steps)
                 fits[name + suffix] = dict(

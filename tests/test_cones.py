@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxray._errors import ConfigError
+from jaxray._errors import ConfigError, SceneError
 from jaxray.cones.estimate import (
     COVARIATES,
     AdaptiveRadius,
@@ -718,7 +718,7 @@ def _covariate_file(tmp_path, num_maps):
     """A covariate model on the blob problem (``num_maps`` radii, nonzero weights), saved as a
     fit result's params: (problem, model, file)."""
     prob = _curvature_problem(np.float32)
-    model = CovariateRadius.initial([prob], num_maps=num_maps)
+    model = CovariateRadius.initial([prob], num_maps=num_maps, num_photons=600)
     model = eqx.tree_at(lambda m: (m.log_radius, m.weights), model, (
         jnp.log(jnp.asarray([0.5, 0.8][:num_maps], jnp.float32)),
         jnp.linspace(-0.3, 0.3, len(COVARIATES), dtype=jnp.float32)))
@@ -741,6 +741,33 @@ def test_two_map_covariate_fit_loads_in_the_cone_integrator(tmp_path):
                                    rtol=1e-6)
     with pytest.raises(ValueError, match="radius has 2 values"):
         ConeIntegrator(radius_file=str(f))
+
+
+def test_covariate_fit_records_and_enforces_its_settings(tmp_path):
+    """A covariate fit records the photon count, list length and gather radius it was fitted at
+    (its weights hold only there); ``integrator: cone`` uses them where its config leaves them
+    unset, accepts equal ones and refuses different ones or a file without them, naming the
+    file, the field and both values."""
+    _, model, f = _covariate_file(tmp_path, 1)
+    params = model.describe()
+    assert (params["num_photons"], params["k"], params["gather_radius"]) == (600, 64, 0.5)
+    assert radius_model(params, 1).describe() == params
+    for integ in (ConeIntegrator(radius_file=str(f)),
+                  ConeIntegrator(radius_file=str(f), num_photons=600, pilot_k=64,
+                                 gather_radius=0.5)):
+        assert (integ.num_photons, integ.pilot_k, integ.gather_radius) == (600, 64, 0.5)
+    for field, value, key, rec in (("num_photons", 100_000, "num_photons", 600),
+                                   ("pilot_k", 256, "k", 64),
+                                   ("gather_radius", 0.6, "gather_radius", 0.5)):
+        with pytest.raises(SceneError, match=f"{f}: {field} is {value} but the covariate "
+                                             f"fit's params.{key} is {rec}"):
+            ConeIntegrator(radius_file=str(f), **{field: value})
+    unrecorded = tmp_path / "old.json"
+    unrecorded.write_text(json.dumps({"params": dict(params, num_photons=0)}))
+    with pytest.raises(SceneError, match="params.num_photons is 0"):
+        ConeIntegrator(radius_file=str(unrecorded))
+    # other models keep their defaults
+    assert ConeIntegrator().num_photons == 100_000 and ConeIntegrator().pilot_k == 256
 
 
 def _edge_problem(seed, n=20000, q=256, radius=0.3, k=1024, grad=5.0):

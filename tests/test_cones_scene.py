@@ -246,7 +246,8 @@ def test_cone_integrator_renders_with_fitted_covariate_radius(box, tmp_path):
     integrator's own k = 96 lists within the fit's gather radius) renders a finite image with a
     lower MSE than the heuristic radius (same seed: the same photons and camera samples), and
     ``radius_model: covariate`` without a file is an error."""
-    res, fit_file = _fit_to_file(box, CovariateRadius.initial([box["probs"]["train"]]), tmp_path)
+    res, fit_file = _fit_to_file(box, CovariateRadius.initial([box["probs"]["train"]],
+                                                              num_photons=N_PHOTONS), tmp_path)
     errs = _cone_renders(box, (
         ("heuristic", ()),
         ("fitted", (("radius_file", str(fit_file)), ("gather_radius", GATHER), ("pilot_k", 96)))))

@@ -811,8 +811,17 @@ class CovariateRadius(eqx.Module):
     at most ``h`` (the list is complete only within it). ``names`` picks the covariates of
     :data:`COVARIATES`; ``mu`` and ``sd`` (static) standardise them, fixed from the training
     problems before a fit (:meth:`initial`), so the weights ``w`` are comparable and LM starts
-    from a well-scaled problem. ``theta_m`` and ``w`` are learnable. The curvature model is the
-    special case ``log_a``, ``log_beta2``, ``log_f`` with unstandardised weights."""
+    from a well-scaled problem. ``theta_m`` and ``w`` are learnable. With ``log_a``,
+    ``log_beta2`` and ``log_f`` alone it has the curvature model's form, but not its freedom: the
+    curvature model learns its floor ``eps``, this one fixes it at :data:`CURVATURE_FLOOR`.
+
+    The weights hold only at the fit's settings: ``log_density`` is in photons per scene
+    unit^2 (it scales with the photon count), ``log_h`` and ``log_count_h`` depend on ``k`` and
+    the gather radius. ``num_photons``, ``k`` and ``gather_radius`` (static; 0: not recorded)
+    record them; ``integrator: cone`` uses them and refuses a file whose settings differ from
+    its own. (``log_count_h - log_density = log(pi R^2)`` wherever a list did not overflow and
+    ``log_count_h = log k`` where it did, where ``log_h`` and ``log_density`` are nearly
+    collinear: the three weights offset each other; read only their combined effect.)"""
 
     log_radius: Float[Array, " n"]
     weights: Float[Array, " C"]
@@ -820,12 +829,20 @@ class CovariateRadius(eqx.Module):
     mu: tuple = eqx.field(static=True)
     sd: tuple = eqx.field(static=True)
     pilot_shape: float = eqx.field(static=True, default=4.0)
+    #: Photon paths per photon set of the fit's problems (0: not recorded).
+    num_photons: int = eqx.field(static=True, default=0)
+    #: Length of the fit's neighbour lists (0: not recorded).
+    k: int = eqx.field(static=True, default=0)
+    #: The fit's gather radius (scene units; 0: not recorded, or not one value).
+    gather_radius: float = eqx.field(static=True, default=0.0)
 
     @classmethod
     def initial(cls, problems, names=COVARIATES, num_maps: int = 1,
-                pilot_shape: float = 4.0) -> CovariateRadius:
+                pilot_shape: float = 4.0, num_photons: int = 0) -> CovariateRadius:
         """``theta = w = 0`` (the pilot radius ``h`` itself), standardised over the points with
-        photons of ``problems`` (all maps together)."""
+        photons of ``problems`` (all maps together). ``num_photons`` (the photon paths traced
+        per photon set of ``problems``) is recorded, as are the problems' ``k`` and gather
+        radius (0 where they differ between maps or problems)."""
         names = tuple(names)
         bad = [n for n in names if n not in COVARIATES]
         if bad:
@@ -839,10 +856,14 @@ class CovariateRadius(eqx.Module):
         x = np.concatenate(rows).astype(np.float64)
         mu, sd = x.mean(0), x.std(0)
         sd = np.where(sd > 1e-6, sd, 1.0)  # a constant covariate: weight without effect
+        ks = {int(mp.dist2.shape[-1]) for p in problems for mp in p.maps}
+        gathers = {float(mp.gather_radius) for p in problems for mp in p.maps}
         f32 = jnp.float32
         return cls(jnp.zeros((num_maps,), f32), jnp.zeros((len(names),), f32), names,
                    tuple(float(v) for v in mu), tuple(float(v) for v in sd),
-                   pilot_shape=pilot_shape)
+                   pilot_shape=pilot_shape, num_photons=int(num_photons),
+                   k=ks.pop() if len(ks) == 1 else 0,
+                   gather_radius=gathers.pop() if len(gathers) == 1 else 0.0)
 
     def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
         return tuple(self.radius_from_gather(i, mp, problem.support)
@@ -860,7 +881,9 @@ class CovariateRadius(eqx.Module):
     def describe(self) -> dict:
         return {"model": "covariate", "radius": [float(x) for x in jnp.exp(self.log_radius)],
                 "names": list(self.names), "weights": [float(x) for x in self.weights],
-                "mu": list(self.mu), "sd": list(self.sd), "pilot_shape": self.pilot_shape}
+                "mu": list(self.mu), "sd": list(self.sd), "pilot_shape": self.pilot_shape,
+                "num_photons": self.num_photons, "k": self.k,
+                "gather_radius": self.gather_radius}
 
 
 def radius_model(spec: dict, num_maps: int):
@@ -892,7 +915,10 @@ def radius_model(spec: dict, num_maps: int):
                 raise ValueError(f"names / weights / mu / sd do not match ({COVARIATES})")
             return CovariateRadius(jnp.log(jnp.asarray(r, jnp.float32)),
                                    jnp.asarray(w, jnp.float32), names, mu, sd,
-                                   pilot_shape=float(spec.get("pilot_shape", 4.0)))
+                                   pilot_shape=float(spec.get("pilot_shape", 4.0)),
+                                   num_photons=int(spec.get("num_photons", 0)),
+                                   k=int(spec.get("k", 0)),
+                                   gather_radius=float(spec.get("gather_radius", 0.0)))
         if kind == "lepski":
             f = functools.partial(jnp.asarray, dtype=jnp.float32)
             return LepskiRadius(jnp.log(f(r)), f(math.log(float(spec["gamma"]))),

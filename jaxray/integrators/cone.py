@@ -12,9 +12,11 @@ gather). ``maps: caustic_global`` splits the photons into a caustic map (L S+ D)
 each with its own radius.
 
 The radius: ``radius`` (one number, or one per map), ``radius_model`` (``global``, ``per_map``,
-``adaptive`` with ``alpha``, ``curvature``, ``lepski`` or ``covariate``), or ``radius_file``, the ``fit.json`` that ``jaxray
-fit`` wrote (its kernel and shape are used too; also a fit result of the study
-``experiments/cone_fit.py``, whose ``params`` are the same). Without any, Jensen's / Mitsuba 0.6's defaults: 5 % (global) and
+``adaptive`` with ``alpha``, ``curvature``, ``lepski`` or ``covariate``), or ``radius_file``,
+the ``fit.json`` that ``jaxray fit`` wrote (its kernel and shape are used too; also a fit
+result of the study ``experiments/cone_fit.py`` or of ``jaxray.cones.fit.fit_radius``'s
+``to_json()``, whose ``params`` are the same). Without any, Jensen's / Mitsuba 0.6's defaults:
+5 % (global) and
 1.25 % (caustic) of the scene's bounding-sphere radius. Rendering sums over *every* photon within
 the radius (``jaxray.photons.grid.accumulate``; only fits need bounded neighbour lists). The
 adaptive model's pilot density counts the photons within ``gather_radius`` (default twice the
@@ -25,7 +27,11 @@ constants, ``radius`` then being its factor ``exp(theta)``) takes its pilot from
 radius, the radius study's), as a fit does; so does the Lepski model
 (:class:`jaxray.cones.estimate.LepskiRadius`; without a ``radius_file`` its plain selection at
 ``Gamma = 2``) and the covariate model (:class:`jaxray.cones.estimate.CovariateRadius`; only
-from a ``radius_file``, whose params hold its covariates' standardisation and weights).
+from a ``radius_file``, whose params hold its covariates' standardisation and weights, and
+the ``num_photons``, ``k`` and ``gather_radius`` it was fitted at: its weights hold only there
+(``log_density`` scales with the photon count). Where the config leaves ``num_photons``,
+``pilot_k`` or ``gather_radius`` unset the fit's are used; a set value that differs is a
+``SceneError`` naming the file, the field and both values).
 ``support_directions: 16`` turns on the boundary
 correction (each estimate divided by the kernel's mass on the surface around the point, from the
 surface's edges in that many directions; a ``radius_file`` fitted with it turns it on).
@@ -34,6 +40,7 @@ surface's edges in that many directions; a ``radius_file`` fitted with it turns 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import equinox as eqx
@@ -80,6 +87,25 @@ def _floats(value, what: str) -> tuple[float, ...]:
     return out
 
 
+def _fit_setting(path: str, spec: dict, field: str, key: str, given):
+    """The covariate fit's recorded ``params[key]`` for the setting ``field``: the value to use
+    when ``given`` is None (unset), else ``given``, which must equal it (its weights hold only
+    at the fit's photon count, list length and gather radius)."""
+    rec = spec.get(key)
+    if not isinstance(rec, (int, float)) or isinstance(rec, bool) or rec <= 0:
+        raise SceneError(
+            f"{path}: params.{key} is {rec!r}; a covariate fit must record the {field} it was "
+            "fitted at (CovariateRadius.initial records k and gather_radius, and num_photons "
+            "if given)")
+    if given is None:
+        return float(rec) if key == "gather_radius" else int(rec)
+    if not math.isclose(float(given), float(rec), rel_tol=1e-6):
+        raise SceneError(
+            f"{path}: {field} is {given!r} but the covariate fit's params.{key} is {rec!r}; its "
+            f"weights hold only at the fit's settings (leave {field} unset to use the fit's)")
+    return given
+
+
 class ConeIntegrator(eqx.Module):
     max_depth: int = eqx.field(static=True)
     rr_depth: int = eqx.field(static=True)
@@ -110,7 +136,7 @@ class ConeIntegrator(eqx.Module):
         self,
         max_depth: int = 6,
         rr_depth: int = 3,
-        num_photons: int = 100_000,
+        num_photons: int | None = None,
         kernel: str = "gaussian",
         shape: float | None = None,
         radius=0.0,
@@ -122,7 +148,7 @@ class ConeIntegrator(eqx.Module):
         direct: bool = False,
         cos_min: float = 0.8,
         support_directions: int = 0,
-        pilot_k: int = 256,
+        pilot_k: int | None = None,
     ):
         curv = (1 / 6, 1 / 6, CURVATURE_FLOOR, 0.0, 4.0)
         lep = (2.0, 1.0, 0.0, LEPSKI_STEPS, 0.25, 4.0)
@@ -158,6 +184,12 @@ class ConeIntegrator(eqx.Module):
                     raise SceneError(f"{radius_file}: covariate model params: {e}") from None
                 cov = json.dumps({k: spec[k] for k in ("names", "weights", "mu", "sd")}
                                  | {"pilot_shape": spec.get("pilot_shape", 4.0)}, sort_keys=True)
+                num_photons, pilot_k, gather_radius = (
+                    _fit_setting(radius_file, spec, field, key, given) for field, key, given in (
+                        ("num_photons", "num_photons", num_photons), ("pilot_k", "k", pilot_k),
+                        ("gather_radius", "gather_radius", gather_radius or None)))
+        num_photons = 100_000 if num_photons is None else num_photons
+        pilot_k = 256 if pilot_k is None else pilot_k
         if kernel not in KERNELS:
             raise ValueError(f"kernel is {kernel!r}; expected one of {sorted(KERNELS)}")
         if maps not in MAP_LAYOUTS:
