@@ -12,8 +12,15 @@ import numpy as np
 import pytest
 
 from jaxray.cones.cache import build_cache, cached_view, lookup, orientation
-from jaxray.cones.estimate import CovariateRadius, GlobalRadius, problem_image, view_problem
+from jaxray.cones.estimate import (
+    CovariateRadius,
+    GlobalRadius,
+    problem_image,
+    radius_covariates,
+    view_problem,
+)
 from jaxray.cones.fit import emitter_free_weights, fit_radius, model_for, mse
+from jaxray.integrators.cone import ConeIntegrator
 from jaxray.photons.tracing import trace_photons
 from jaxray.render import render
 from jaxray.scene import load_scene
@@ -244,10 +251,21 @@ def test_cone_integrator_renders_with_fitted_covariate_radius(box, tmp_path):
     """``integrator: cone`` with the covariate model fitted on the training view
     (``radius_file``: its covariates' standardisation and weights; its pilot from the
     integrator's own k = 96 lists within the fit's gather radius) renders a finite image with a
-    lower MSE than the heuristic radius (same seed: the same photons and camera samples), and
-    ``radius_model: covariate`` without a file is an error."""
-    res, fit_file = _fit_to_file(box, CovariateRadius.initial([box["probs"]["train"]],
-                                                              num_photons=N_PHOTONS), tmp_path)
+    lower MSE than the heuristic radius (same seed: the same photons and camera samples); the
+    model it renders with gives the fitted model's radii on the training problem (the fit
+    moved them off the pilot radius ``h``), and ``radius_model: covariate`` without a file is
+    an error."""
+    prob = box["probs"]["train"]
+    res, fit_file = _fit_to_file(box, CovariateRadius.initial([prob], num_photons=N_PHOTONS),
+                                 tmp_path)
+    integ = ConeIntegrator(radius_file=str(fit_file), num_photons=N_PHOTONS,
+                           gather_radius=GATHER, pilot_k=96)
+    (fitted,) = (np.asarray(r) for r in res.model.radii(prob))
+    np.testing.assert_allclose(integ.pilot_model().radius_from_gather(0, prob.maps[0],
+                                                                      prob.support),
+                               fitted, rtol=1e-6)
+    h, _ = radius_covariates(prob.maps[0], prob.support)
+    assert np.max(np.abs(fitted / np.asarray(h) - 1.0)) > 0.05
     errs = _cone_renders(box, (
         ("heuristic", ()),
         ("fitted", (("radius_file", str(fit_file)), ("gather_radius", GATHER), ("pilot_k", 96)))))
