@@ -409,8 +409,8 @@ def _box3(x):
 
 def _cross_validated_oracle(errs, weights, radii):
     """Per-pixel oracle radii chosen on half of each view's replicates (photon sets and camera
-    samples) and scored on the other half, both ways, against the best global radius scored
-    there (weighted pixel means; ratios to it). Choices: ``free`` (any of the radii),
+    samples) and scored on the other half, both ways, against the best global radius chosen on
+    the same half and scored on the other (weighted pixel means; ratios to it). Choices: ``free`` (any of the radii),
     ``within_2x`` (radii within a factor 2 of the choosing half's best global radius),
     ``smoothed_3x3`` (each pixel takes the radius best over its 3 x 3 neighbourhood: a radius
     that varies smoothly in space survives this) and both. ``in_sample`` scores the free choice
@@ -435,7 +435,7 @@ def _cross_validated_oracle(errs, weights, radii):
                 pick = np.argmin(score, axis=0)
                 num[key] += float(np.sum(w * np.take_along_axis(eb, pick[None], 0)[0]))
             num["in_sample"] += float(np.sum(w * eb.min(0)))
-            num["best_global"] += float(np.sum(w[None] * eb, axis=(1, 2)).min())
+            num["best_global"] += float(np.sum(w * eb[g]))  # chosen on a, like the picks
             den += float(np.sum(w))
     out = {k: v / den for k, v in num.items()}
     return out | {f"{k}_vs_global": out[k] / out["best_global"] for k in ("in_sample", *keys)}
@@ -454,10 +454,21 @@ def _lsq(x, y, w):
 
 
 def _r2(coef, mu, sd, x, y, w):
+    """Weighted R^2 of the fit ``coef`` on ``(x, y)``, against ``y``'s own weighted mean."""
     z = np.concatenate([np.ones((len(y), 1)), (x - mu) / sd], axis=1)
     res = y - z @ coef
     ybar = np.average(y, weights=w)
     return float(1.0 - np.sum(w * res ** 2) / np.sum(w * (y - ybar) ** 2))
+
+
+def _r2_vs_intercept(coef, mu, sd, x, y, w, intercept):
+    """``1 - SSE(fit) / SSE(intercept-only fit)`` on ``(x, y)``: the share of the error of the
+    training mean ``intercept`` that the covariates remove. On held-out pixels plain R^2
+    scores against their own mean, which no model fitted on the training pixels knows (the
+    oracle log radius's mean shifts between the splits), so an intercept-only model already
+    has R^2 < 0 there."""
+    z = np.concatenate([np.ones((len(y), 1)), (x - mu) / sd], axis=1)
+    return float(1.0 - np.sum(w * (y - z @ coef) ** 2) / np.sum(w * (y - intercept) ** 2))
 
 
 #: Covariate sets whose least-squares fits of the oracle log radius the diagnostic reports.
@@ -554,7 +565,12 @@ def covariate_study(args, out):
                     for j, nm in enumerate(names)} for wn, ww in w.items()}}
         x, y, _, w = data["train"]
         xh, yh, _, wh = data["held_out"]
+        base = {}
         for wn in ("unweighted", "stake"):
+            # the intercept-only model (the training pixels' weighted mean) on the held-out ones
+            ybar = float(np.average(y, weights=w[wn]))
+            base[wn] = {"intercept": ybar, "r2_held_out": _r2(
+                np.asarray([ybar]), np.zeros(0), np.ones(0), xh[:, :0], yh, wh[wn])}
             for sn, cols in COVARIATE_SETS.items():
                 j = [names.index(c) for c in cols]
                 coef, mu, sd = _lsq(x[:, j], y, w[wn])
@@ -562,14 +578,22 @@ def covariate_study(args, out):
                     "covariates": list(cols), "coef_standardised": coef[1:].tolist(),
                     "intercept": float(coef[0]),
                     "r2_train": _r2(coef, mu, sd, x[:, j], y, w[wn]),
-                    "r2_held_out": _r2(coef, mu, sd, xh[:, j], yh, wh[wn])}
+                    "r2_held_out": _r2(coef, mu, sd, xh[:, j], yh, wh[wn]),
+                    "r2_held_out_vs_intercept": _r2_vs_intercept(
+                        coef, mu, sd, xh[:, j], yh, wh[wn], ybar)}
         row["least_squares"] = fits
+        row["intercept_only"] = base
         rows.append(row)
         print(json.dumps({"photons": n, "oracle_cv": oracle_cv, "corr_train": {
             nm: round(v["log_r"], 3) for nm, v in row["splits"]["train"]["correlation"][
                 "unweighted"].items()}, "r2": {k: (round(v["r2_train"], 3),
                                                   round(v["r2_held_out"], 3))
-                                              for k, v in fits.items()}}))
+                                              for k, v in fits.items()},
+                          "r2_held_out_intercept_only": {
+                              k: round(v["r2_held_out"], 3) for k, v in base.items()},
+                          "r2_held_out_vs_intercept": {
+                              k: round(v["r2_held_out_vs_intercept"], 3)
+                              for k, v in fits.items()}}))
     out["covariates"] = rows
     return rows
 
