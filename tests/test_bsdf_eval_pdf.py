@@ -70,12 +70,18 @@ def _pairs(n=300, seed=0):
     wo, wi = _directions(n, seed), _directions(n, seed + 1)
     # half of the pairs on the same side as wo (where smooth lobes are non-zero)
     same = jnp.arange(wo.shape[0]) % 2 == 0
-    wi = jnp.where(same[:, None], wi.at[:, 2].set(jnp.abs(wi[:, 2]) * jnp.sign(wo[:, 2] + 1e-300)), wi)
+    wi = jnp.where(
+        same[:, None], wi.at[:, 2].set(jnp.abs(wi[:, 2]) * jnp.sign(wo[:, 2] + 1e-300)), wi
+    )
     return wo, wi
 
 
 @pytest.mark.parametrize("name", list(_bsdfs()))
 def test_eval_pdf_equals_eval_and_pdf(name):
+    """The contract for every BSDF. Only RoughDielectric's override is tested here against
+    independent code (its own eval and pdf); the others use the default ``(eval, pdf)`` or, the
+    rough conductor, define eval and pdf as its parts (checked against the textbook forms in
+    ``test_rough_conductor_matches_textbook_forms``): for them this guards future overrides."""
     with jax.enable_x64(True):
         b = _to64(_bsdfs()[name])
         wo, wi = _pairs()
@@ -152,7 +158,42 @@ def test_ggx_g1_equals_tan_form(alpha):
         t2 = (a * a) * (v[:, 0] ** 2 + v[:, 1] ** 2) / jnp.where(v[:, 2] == 0, 1.0, v[:, 2] ** 2)
         ref = 2.0 / (1.0 + jnp.sqrt(1.0 + t2))
         ref = jnp.where((v[:, 2] == 0) | ((v @ m) * v[:, 2] <= 0), 0.0, ref)
-        ref = jnp.where(v[:, 0] ** 2 + v[:, 1] ** 2 == 0, jnp.where((v @ m) * v[:, 2] <= 0, 0.0, 1.0), ref)
+        ref = jnp.where(
+            v[:, 0] ** 2 + v[:, 1] ** 2 == 0, jnp.where((v @ m) * v[:, 2] <= 0, 0.0, 1.0), ref
+        )
         np.testing.assert_allclose(g, ref, rtol=1e-12, atol=1e-300)
         assert float(d.G1(jnp.asarray([1.0, 0.0, 0.0]), m)) == 0.0
 
+
+def test_ggx_g1_vanishes_at_float32_grazing_angles():
+    """float32, ``v.z`` = 1e-30: ``G1 ~ |v.z|`` (the ``tan^2`` form divided by ``z^2``, which
+    underflows to 0, and returned 1)."""
+    d = GGX(0.2)
+    m = jnp.asarray([0.5, 0.0, 0.8660254], jnp.float32)
+    for z in (1e-10, 1e-20, 1e-30):
+        g = float(d.G1(jnp.asarray([1.0, 0.0, z], jnp.float32), m))
+        assert 0.0 < g < 1e3 * z
+
+
+@pytest.mark.parametrize(
+    "dist", [GGX(0.15), GGX(0.8), Beckmann(0.3)], ids=["ggx0.15", "ggx0.8", "beckmann0.3"]
+)
+def test_visible_reflection_pdf_equals_generic_form(dist):
+    """The visible-normal distributions' ``reflection_pdf`` (``visible_G1 D / (4 wo.z)``) equals
+    the generic ``pdf(wo, m) / (4 wo.m)`` of the base class, 0 where ``wo.m <= 0``."""
+    from jaxray.materials.microfacet import AbstractMicrofacetDistribution
+
+    with jax.enable_x64(True):
+        dist = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), dist)
+        wo = _directions(400, 3)
+        wo = wo[wo[:, 2] > 1e-6]
+        ms = _directions(400, 4)
+        ms = ms[ms[:, 2] > 1e-3][: wo.shape[0]]
+        wo = wo[: ms.shape[0]]
+        fast = jax.vmap(dist.reflection_pdf)(wo, ms)
+        generic = jax.vmap(lambda a, b: AbstractMicrofacetDistribution.reflection_pdf(dist, a, b))(
+            wo, ms
+        )
+        np.testing.assert_allclose(fast, generic, rtol=1e-10, atol=1e-300)
+        assert np.any(np.asarray(fast) > 0) and np.any(np.sum(np.asarray(wo * ms), -1) <= 0)
+        assert np.all(np.asarray(fast)[np.sum(np.asarray(wo * ms), -1) <= 0] == 0)

@@ -615,7 +615,7 @@ def wide_node_phase(ln: _Lanes, ctx: NodeCtx):
         rs[a], rs[b] = jnp.where(swap, rs[b], rs[a]), jnp.where(swap, rs[a], rs[b])
     n_hit = sum((k < jnp.inf).astype(jnp.int32) for k in ks)
     # push sorted children n_hit-1 .. 1 at sp, sp+1, ... (entry i holds child n_hit-1-i) in
-    # one scatter; entries past n_hit-1 go to the out-of-range column S and are dropped
+    # one scatter; entries past n_hit-1 go to the out-of-range column S + 1 and are dropped
     pushed_refs, col = [], []
     for i in range(W - 1):
         child = rs[W - 1]

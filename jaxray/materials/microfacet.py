@@ -71,9 +71,16 @@ class AbstractMicrofacetDistribution(eqx.Module):
 
     def reflection_pdf(self, wo: Float[Array, "3"], m: Float[Array, "3"]) -> Float[Array, ""]:
         """Solid-angle density of ``wo`` reflected about a normal drawn by ``sample``:
-        ``pdf(wo, m) / (4 wo.m) = visible_G1(wo, m) D(m) / (4 wo.z)`` (Mitsuba's form, with no
-        ``wo.m`` to multiply and divide); 0 where ``wo.m <= 0`` (the masking's guard). The
-        caller masks ``wo.z <= 0``."""
+        ``pdf(wo, m) / (4 wo.m)``, 0 where ``wo.m <= 0``. Distributions that sample visible
+        normals override it with ``_visible_reflection_pdf``, the same value without the
+        ``wo.m`` to multiply and divide."""
+        wm = jnp.dot(wo, m)
+        return jnp.where(wm > 0, safe_div(self.pdf(wo, m), 4.0 * wm), 0.0)
+
+    def _visible_reflection_pdf(self, wo, m):
+        """``reflection_pdf`` of visible-normal sampling, ``pdf = visible_G1 (wo.m) D / wo.z``:
+        ``visible_G1(wo, m) D(m) / (4 wo.z)`` (Mitsuba's form); 0 where ``wo.m <= 0`` (the
+        masking's guard). The caller masks ``wo.z <= 0``."""
         return safe_div(self.visible_G1(wo, m) * self.D(m), 4.0 * wo[2])
 
     def _g1_guard(self, v, m, g):
@@ -153,6 +160,9 @@ class Beckmann(AbstractMicrofacetDistribution):
 
     def pdf(self, wo, m):
         return safe_div(self._g1_exact(wo, m) * jnp.maximum(jnp.dot(wo, m), 0.0) * self.D(m), wo[2])
+
+    def reflection_pdf(self, wo, m):
+        return self._visible_reflection_pdf(wo, m)
 
 
 _SQRT_PI = 1.7724538509055159
@@ -253,6 +263,9 @@ class GGX(AbstractMicrofacetDistribution):
 
     def pdf(self, wo, m):
         return safe_div(self.G1(wo, m) * jnp.maximum(jnp.dot(wo, m), 0.0) * self.D(m), wo[2])
+
+    def reflection_pdf(self, wo, m):
+        return self._visible_reflection_pdf(wo, m)
 
 
 def sample_microfacet_reflection(dist, two_sided, wo, u, value) -> BSDFSample:
