@@ -504,7 +504,9 @@ def push(ln, mask, value):
     """Lanes in ``mask`` push ``value``. Every lane writes ``value`` at its slot ``sp`` (one 1-D
     scatter with in-bounds, unique indices, no masking): lanes not in ``mask`` write above their
     top, which is never read (a pop reads below ``sp``), and the spare column S keeps the write of
-    a full lane in its own row."""
+    a full lane in its own row. No lane pushes onto a full stack: the build measures the tree's
+    depth and sizes the stack depth + 2 (binary; the wide BVH depth (W - 1) + 2), more than a
+    descent can hold."""
     P = ln.sp.shape[0]
     S1 = ln.stack.shape[0] // P
     idx = jnp.arange(P, dtype=jnp.int32) * S1 + ln.sp
