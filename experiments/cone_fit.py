@@ -95,8 +95,6 @@ FRACTIONS = (0.00625, 0.0125, 0.025, 0.05, 0.1)
 KNN = (8, 16, 32, 64, 128, 256)
 #: k of the pilot-density k-NN radius (it needs no neighbour list this long).
 KNN_PILOT = (16, 32, 64, 128, 256, 512, 1024)
-#: The covariate model's covariates in the radius study (``--covariates``).
-COVARIATE_DEFAULT = COVARIATES
 
 
 def view(size, origin, target):
@@ -362,9 +360,10 @@ CAMERA_COVARIATES = ("log_footprint", "cos_view", "normal_agreement")
 
 
 def _pixel_covariates(a, vp, problem, size, spp):
-    """Per-pixel means over the camera samples of :func:`radius_covariates` and
-    :data:`CAMERA_COVARIATES` (the latter from the visible points ``vp`` of the problem's own
-    camera samples), (H, W, C), and the mean ``log h``."""
+    """``(covariates, log_h, found)``: per-pixel means over the camera samples of
+    :func:`radius_covariates` and :data:`CAMERA_COVARIATES` (the latter from the visible points
+    ``vp`` of the problem's own camera samples), (H, W, C); the mean ``log h``, (H, W); and
+    whether every sample of the pixel found a surface, (H, W)."""
     mp = problem.maps[0]
     h, phi = (np.asarray(x, np.float64) for x in radius_covariates(mp, problem.support))
     pos, n_f = np.asarray(vp.position, np.float64), np.asarray(
@@ -442,8 +441,9 @@ def _cross_validated_oracle(errs, weights, radii):
 
 
 def _lsq(x, y, w):
-    """Weighted least squares of ``y`` on standardised ``x`` (with an intercept): the
-    coefficients, the means and scales, and the weighted R^2."""
+    """Weighted least squares of ``y`` on standardised ``x`` (with an intercept): ``(coef,
+    mu, sd)``, the coefficients (intercept first) and the means and scales that standardised
+    ``x`` (:func:`_r2` scores a fit)."""
     mu = np.average(x, axis=0, weights=w)
     sd = np.sqrt(np.average((x - mu) ** 2, axis=0, weights=w))
     sd = np.where(sd > 1e-9, sd, 1.0)
@@ -755,7 +755,7 @@ def main(argv=None):
                     help="k of the fitted k-NN-pilot adaptive radii")
     ap.add_argument("--lepski-steps", type=int, default=LEPSKI_STEPS,
                     help="the Lepski model's ladder: radii h 2^(-j/2), j = 0 .. this")
-    ap.add_argument("--covariates", nargs="+", default=list(COVARIATE_DEFAULT),
+    ap.add_argument("--covariates", nargs="+", default=list(COVARIATES),
                     choices=COVARIATES, help="the covariate model's covariates")
     ap.add_argument("--fits", nargs="*", default=[],
                     help="fit columns to run (e.g. fit_global fit_curvature; default: all)")

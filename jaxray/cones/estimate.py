@@ -557,6 +557,19 @@ def curvature_pilot(
     return tuple(lax.stop_gradient(x) for x in (h, a, beta2, f))
 
 
+def _gather_radii(model, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
+    """``radii`` of the models that take their radius from each map's neighbour lists
+    (``model.radius_from_gather``): curvature, Lepski, covariate."""
+    return tuple(model.radius_from_gather(i, mp, problem.support)
+                 for i, mp in enumerate(problem.maps))
+
+
+def _pilot_radius(log_r: Float[Array, " Q"], h: Float[Array, " Q"]) -> Float[Array, " Q"]:
+    """``exp(log_r)`` within the kernels' ``[R_MIN, R_MAX]`` and at most the pilot radius ``h``
+    (the neighbour list is complete only within it)."""
+    return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
+
+
 class CurvatureRadius(eqx.Module):
     """A radius from a pilot estimate of the bias (the irradiance's curvature) as well as the
     variance (the photon density), per map (:func:`curvature_pilot`'s ``h``, ``a``, ``beta2``)::
@@ -587,8 +600,7 @@ class CurvatureRadius(eqx.Module):
                    jnp.asarray(0.0, f32))
 
     def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
-        return tuple(self.radius_from_gather(i, mp, problem.support)
-                     for i, mp in enumerate(problem.maps))
+        return _gather_radii(self, problem)
 
     def radius_from_gather(self, i: int, mp: MapGather,
                            support: Float[Array, "Q D"] | None = None) -> Float[Array, " Q"]:
@@ -600,7 +612,7 @@ class CurvatureRadius(eqx.Module):
         # at most h: the list is complete only within it (unclamped, the fit at 16,000 photons
         # grew radii past the k-th neighbour in 56 % of the held-out samples: truncated sums,
         # held-out MSE 0.98 of the best heuristic)
-        return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
+        return _pilot_radius(log_r, h)
 
     def describe(self) -> dict:
         return {"model": "curvature", "radius": [float(x) for x in jnp.exp(self.log_radius)],
@@ -733,8 +745,7 @@ class LepskiRadius(eqx.Module):
                    jnp.asarray(1.0, f32), jnp.asarray(0.0, f32), steps=steps)
 
     def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
-        return tuple(self.radius_from_gather(i, mp, problem.support)
-                     for i, mp in enumerate(problem.maps))
+        return _gather_radii(self, problem)
 
     def selection(self, T: Float[Array, "Q J J"]) -> Float[Array, "Q J"]:
         """Each ladder radius's weight of being the selected one (rows sum to 1)."""
@@ -758,7 +769,7 @@ class LepskiRadius(eqx.Module):
         log_sel = jnp.sum(w * log_ratio[None, :], axis=1)  # log(r_sel / h)
         log_r = (jnp.log(h) + self.log_radius[i] + self.power * log_sel
                  + self.edge_power * jnp.log(f))
-        return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
+        return _pilot_radius(log_r, h)
 
     def describe(self) -> dict:
         return {"model": "lepski", "radius": [float(x) for x in jnp.exp(self.log_radius)],
@@ -866,8 +877,7 @@ class CovariateRadius(eqx.Module):
                    gather_radius=gathers.pop() if len(gathers) == 1 else 0.0)
 
     def radii(self, problem: ConeProblem) -> tuple[Float[Array, " Q"], ...]:
-        return tuple(self.radius_from_gather(i, mp, problem.support)
-                     for i, mp in enumerate(problem.maps))
+        return _gather_radii(self, problem)
 
     def radius_from_gather(self, i: int, mp: MapGather,
                            support: Float[Array, "Q D"] | None = None) -> Float[Array, " Q"]:
@@ -876,7 +886,7 @@ class CovariateRadius(eqx.Module):
         col = jnp.asarray([COVARIATES.index(n) for n in self.names], jnp.int32)
         z = (phi[:, col] - jnp.asarray(self.mu, h.dtype)) / jnp.asarray(self.sd, h.dtype)
         log_r = jnp.log(h) + self.log_radius[i] + z @ self.weights.astype(h.dtype)
-        return jnp.minimum(jnp.exp(jnp.clip(log_r, math.log(R_MIN), math.log(R_MAX))), h)
+        return _pilot_radius(log_r, h)
 
     def describe(self) -> dict:
         return {"model": "covariate", "radius": [float(x) for x in jnp.exp(self.log_radius)],

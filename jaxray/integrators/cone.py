@@ -27,7 +27,8 @@ constants, ``radius`` then being its factor ``exp(theta)``) takes its pilot from
 radius, the radius study's), as a fit does; so does the Lepski model
 (:class:`jaxray.cones.estimate.LepskiRadius`; without a ``radius_file`` its plain selection at
 ``Gamma = 2``) and the covariate model (:class:`jaxray.cones.estimate.CovariateRadius`; only
-from a ``radius_file``, whose params hold its covariates' standardisation and weights, and
+from a ``radius_file`` (the study's or ``fit_radius``'s: ``jaxray fit`` does not fit it), whose
+params hold its covariates' standardisation and weights, and
 the ``num_photons``, ``k`` and ``gather_radius`` it was fitted at: its weights hold only there
 (``log_density`` scales with the photon count). Where the config leaves ``num_photons``,
 ``pilot_k`` or ``gather_radius`` unset the fit's are used; a set value that differs is a
@@ -219,7 +220,10 @@ class ConeIntegrator(eqx.Module):
         self.curvature = curv
         self.lepski = lep
         if model == "covariate" and not cov:
-            raise ValueError("radius_model covariate needs a radius_file (its fitted params)")
+            raise ValueError(
+                "radius_model covariate needs a radius_file (its fitted params: a fit result of "
+                "experiments/cone_fit.py or of fit_radius(..., model=CovariateRadius.initial(...))"
+                ".to_json(); `jaxray fit` does not fit this model)")
         self.covariate = cov
         self.pilot_k = pilot_k
 
