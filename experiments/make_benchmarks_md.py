@@ -485,7 +485,9 @@ def _covariates_lines(cov) -> list[str]:
             f"neighbourhoods {cv['smoothed_3x3_vs_global']:.2f}x), against "
             f"{cv['in_sample_vs_global']:.2f}x scored on the half it was chosen on; least "
             f"squares of the oracle log radius on {len(ls['covariates'])} covariates: R² "
-            f"{ls['r2_train']:.2f} on the training pixels, {ls['r2_held_out']:.2f} held out."
+            f"{ls['r2_train']:.2f} on the training pixels, {ls['r2_held_out']:.2f} held out, "
+            f"where they remove {100 * ls['r2_held_out_vs_intercept']:.1f}% of the squared error "
+            "of the training mean (the mean shifts between training and held-out views)."
         )
     return [
         "Per-pixel oracle, cross-validated (`python experiments/cone_fit.py --parts covariates "
