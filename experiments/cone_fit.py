@@ -216,6 +216,16 @@ def _variant(problems, corrected):
     return list(problems) if corrected else [p.uncorrected() for p in problems]
 
 
+def _tracers(args, n, R):
+    """Jitted photon tracing of ``n`` paths and the gather of one view's problem (radius ``R``),
+    as the radius and covariate studies run them."""
+    trace = jax.jit(lambda a, key: trace_photons(a, key=key, num_photons=n, max_depth=6))
+    gather = jax.jit(lambda a, ph, key: view_problem(
+        a, ph, key=key, spp=args.spp, max_depth=6, gather_radius=(R,), k=args.k,
+        support_directions=args.support_directions))
+    return trace, gather
+
+
 def radius_study(args, out):
     """Fitted against heuristic radii across photon counts: fit on the training views with
     ``--fit-keys`` photon sets, evaluate on the held-out views with ``--eval-keys`` fresh photon
@@ -233,10 +243,7 @@ def radius_study(args, out):
     R = args.gather * r_bs
     rows = []
     for n in args.photons:
-        trace = jax.jit(lambda a, key, n=n: trace_photons(a, key=key, num_photons=n, max_depth=6))
-        gather = jax.jit(lambda a, ph, key: view_problem(
-            a, ph, key=key, spp=args.spp, max_depth=6, gather_radius=(R,), k=args.k,
-            support_directions=args.support_directions))
+        trace, gather = _tracers(args, n, R)
         fit_p, fit_r, fit_w = [], [], []
         for f in range(args.fit_keys):
             ph = trace(a_train[0], jax.random.key(1 + f))
@@ -506,10 +513,7 @@ def covariate_study(args, out):
     names = COVARIATES + CAMERA_COVARIATES
     rows = []
     for n in args.photons:
-        trace = jax.jit(lambda a, key, n=n: trace_photons(a, key=key, num_photons=n, max_depth=6))
-        gather = jax.jit(lambda a, ph, key: view_problem(
-            a, ph, key=key, spp=args.spp, max_depth=6, gather_radius=(R,), k=args.k,
-            support_directions=args.support_directions))
+        trace, gather = _tracers(args, n, R)
         points = jax.jit(lambda a, key: camera_points(a, key=key, spp=args.spp, max_depth=6,
                                                       direct=False))
         sets = {"train": (a_train, ref_train, [1 + f for f in range(args.fit_keys)], 1000),
